@@ -1,0 +1,56 @@
+"""The ``teleop-study`` console command.
+
+Each feature area contributes its subcommands from a module with a ``register(subparsers)``
+function; :data:`COMMAND_MODULES` lists them. A :class:`~server.errors.TeleopStudyError` becomes a
+one-line ``error: ...`` on stderr and exit status 2; anything else is a bug and keeps its traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+from server import __version__
+from server.errors import TeleopStudyError
+
+COMMAND_MODULES = (
+    "server.commands.sim",
+    "server.commands.serve",
+    "server.commands.study",
+    "models.commands",
+    "analysis.commands",
+)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="teleop-study",
+        description="Run user studies of teleoperation action maps: simulate, collect, train, analyse.",
+    )
+    parser.add_argument("--version", action="version", version=f"teleop-study {__version__}")
+    subparsers = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    for module_name in COMMAND_MODULES:
+        try:
+            module = importlib.import_module(module_name)
+        except ModuleNotFoundError as exc:
+            if exc.name == module_name:  # that feature area is not built yet
+                continue
+            raise
+        module.register(subparsers)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        result = args.func(args)
+    except TeleopStudyError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    return int(result or 0)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,1 @@
+"""Subcommands of the ``teleop-study`` console command, one module per feature area."""

@@ -1,0 +1,1 @@
+"""The fixed-rate teleoperation loop, differential inverse kinematics and the scripted expert."""

@@ -1,0 +1,521 @@
+"""The fixed-rate teleoperation loop that serves both participants and scripts.
+
+Each :meth:`ControlLoop.tick`, in order:
+
+1. takes the latest :class:`Command` (validated at construction: axes in [-1, 1], clipped to norm ≤ 1;
+   gripper in [0, 1]; mode, reset and start/stop buttons, edge-triggered);
+2. asks the action map for joint velocities (or takes a script's joint velocities directly);
+3. clips them to the robot's velocity limits and so that no joint comes within ``limit_margin`` of a
+   position limit;
+4. Euler-integrates them into the position targets ``q_target += τ q_dot``;
+5. steps the physics ``substeps`` times;
+6. appends a tick record (see :class:`TickLog`).
+
+The state given to the map is the integrated target q, so the system is exactly the thesis's
+``x(t+τ) = x(t) + τ f(x(t), a(t))``; the position servos track it. If the arm is blocked (in contact),
+the target is held within ``max_tracking_error`` of the measured q so it cannot wind up.
+
+Mode switches, resets and subtask completions are recorded as events. The task is evaluated every
+``evaluate_every`` ticks (success, subtasks, involuntary resets), and the trial's time limit is
+enforced here, on the server's clock of simulated time.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import mujoco
+import numpy as np
+
+from models.base import ActionMap
+from server.errors import ConfigError, InvalidInputError
+from server.sim.scene import Scene
+
+
+@dataclass(frozen=True, slots=True)
+class Command:
+    """One sample of the participant's (or a script's) input, validated on construction.
+
+    Attributes:
+        axes: The two joystick axes, each in [-1, 1]; axis 0 is right (+), axis 1 forward (+).
+        gripper: Gripper command in [0, 1] (0 open, 1 closed), e.g. the trigger.
+        mode: Mode button held.
+        reset: Reset button held.
+        start: Start/stop button held.
+    """
+
+    axes: tuple[float, float] = (0.0, 0.0)
+    gripper: float = 0.0
+    mode: bool = False
+    reset: bool = False
+    start: bool = False
+
+    def __post_init__(self) -> None:
+        axes = self.axes
+        if not isinstance(axes, (tuple, list, np.ndarray)) or len(axes) != 2:
+            raise InvalidInputError(f"axes must be a pair of numbers, got {axes!r}")
+        try:
+            a0, a1 = float(axes[0]), float(axes[1])
+            gripper = float(self.gripper)
+        except (TypeError, ValueError):
+            raise InvalidInputError(
+                f"axes and gripper must be numbers, got axes={axes!r}, gripper={self.gripper!r}"
+            ) from None
+        for name, value in (("axes[0]", a0), ("axes[1]", a1)):
+            if not math.isfinite(value):
+                raise InvalidInputError(f"{name} must be finite, got {value!r}")
+            if not -1.0 <= value <= 1.0:
+                raise InvalidInputError(f"{name} must be in [-1, 1], got {value!r}")
+        if not math.isfinite(gripper) or not 0.0 <= gripper <= 1.0:
+            raise InvalidInputError(f"gripper must be a finite number in [0, 1], got {gripper!r}")
+        for name in ("mode", "reset", "start"):
+            if not isinstance(getattr(self, name), (bool, np.bool_)):
+                raise InvalidInputError(f"{name} must be a boolean, got {getattr(self, name)!r}")
+        object.__setattr__(self, "axes", (a0, a1))
+        object.__setattr__(self, "gripper", gripper)
+
+    def clipped_axes(self) -> np.ndarray:
+        """The axes scaled into the unit disc, shape (2,)."""
+        a0, a1 = self.axes
+        norm = math.hypot(a0, a1)
+        if norm > 1.0:
+            return np.array([a0 / norm, a1 / norm])
+        return np.array([a0, a1])
+
+
+NEUTRAL = Command()
+
+
+@dataclass(frozen=True)
+class LoopConfig:
+    """Timing and safety settings of the loop.
+
+    Attributes:
+        rate_hz: Tick rate in [Hz].
+        substeps: Physics steps per tick; the physics timestep is 1 / (rate_hz * substeps) [s].
+        limit_margin: Joints stop this far from their position limits, in [rad].
+        max_tracking_error: How far the target may lead the measured q, in [rad].
+        evaluate_every: Ticks between task evaluations (success, subtasks, involuntary resets).
+        time_limit_s: Trial time limit in [s]; None takes the task's default.
+    """
+
+    rate_hz: float = 100.0
+    substeps: int = 5
+    limit_margin: float = 0.05
+    max_tracking_error: float = 0.2
+    evaluate_every: int = 5
+    time_limit_s: float | None = None
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.rate_hz) and 1.0 <= self.rate_hz <= 2000.0):
+            raise ConfigError(f"rate_hz must be in [1, 2000], got {self.rate_hz!r}")
+        if not (isinstance(self.substeps, int) and 1 <= self.substeps <= 100):
+            raise ConfigError(f"substeps must be an integer in [1, 100], got {self.substeps!r}")
+        if not (isinstance(self.evaluate_every, int) and self.evaluate_every >= 1):
+            raise ConfigError(f"evaluate_every must be a positive integer, got {self.evaluate_every!r}")
+        if self.time_limit_s is not None and not (
+            math.isfinite(self.time_limit_s) and self.time_limit_s > 0
+        ):
+            raise ConfigError(f"time_limit_s must be positive, got {self.time_limit_s!r}")
+
+    @property
+    def tick_s(self) -> float:
+        return 1.0 / self.rate_hz
+
+
+class TickLog:
+    """Tick records, kept raw on the hot path and expanded into named columns on demand.
+
+    Each tick appends one row of a growing float64 array: the trial time, the raw input, the mode,
+    the whole ``qpos`` and ``qvel`` of the scene and the commanded joint velocities. That is a
+    handful of memory copies per tick; the end-effector pose and the object poses are functions of
+    ``qpos`` and are computed by forward kinematics only when :meth:`as_dict` is called.
+
+    The expanded columns (:meth:`columns`) are ``t``, ``axis_0``, ``axis_1``, ``gripper_cmd``,
+    ``button_mode``, ``button_reset``, ``button_start``, ``mode``, ``q_i``, ``qdot_i`` (measured),
+    ``qdot_cmd_i`` (commanded), ``ee_x/y/z``, ``ee_qw/qx/qy/qz``, ``gripper_pos`` (finger opening in
+    [m]) and, for each task object, ``obj_<name>_x/y/z/qw/qx/qy/qz``.
+    """
+
+    HEADER = ("t", "axis_0", "axis_1", "gripper_cmd", "button_mode", "button_reset", "button_start", "mode")
+
+    def __init__(self, scene: Scene, capacity: int = 4096) -> None:
+        self._model = scene.model
+        self._handles = scene.handles
+        self._object_names = tuple(scene.task.object_names)
+        self._object_ids = np.asarray(scene.object_body_ids, dtype=int)
+        self._finger_qadr = int(scene.model.joint("finger_left_joint").qposadr[0])
+        n, nq, nv = scene.robot.n_joints, scene.model.nq, scene.model.nv
+        self.n_joints = n
+        h = len(self.HEADER)
+        self.qpos_cols = slice(h, h + nq)
+        self.qvel_cols = slice(h + nq, h + nq + nv)
+        self.cmd_cols = slice(h + nq + nv, h + nq + nv + n)
+        self._data = np.zeros((capacity, h + nq + nv + n))
+        self._n = 0
+
+    def columns(self) -> list[str]:
+        n = self.n_joints
+        cols = list(self.HEADER)
+        cols += [f"q_{i}" for i in range(n)]
+        cols += [f"qdot_{i}" for i in range(n)]
+        cols += [f"qdot_cmd_{i}" for i in range(n)]
+        cols += ["ee_x", "ee_y", "ee_z", "ee_qw", "ee_qx", "ee_qy", "ee_qz", "gripper_pos"]
+        for name in self._object_names:
+            cols += [f"obj_{name}_{c}" for c in ("x", "y", "z", "qw", "qx", "qy", "qz")]
+        return cols
+
+    def __len__(self) -> int:
+        return self._n
+
+    def next_row(self) -> np.ndarray:
+        """A view of the next raw row to fill; grows the buffer when full."""
+        if self._n == self._data.shape[0]:
+            self._data = np.concatenate([self._data, np.zeros_like(self._data)])
+        row = self._data[self._n]
+        self._n += 1
+        return row
+
+    def raw(self) -> np.ndarray:
+        """The raw rows so far (header, qpos, qvel, commanded velocity), a copy."""
+        return self._data[: self._n].copy()
+
+    def array(self) -> np.ndarray:
+        """The expanded records, shape (ticks, len(columns()))."""
+        raw = self._data[: self._n]
+        h = self._handles
+        qpos, qvel = raw[:, self.qpos_cols], raw[:, self.qvel_cols]
+        n_obj = len(self._object_ids)
+        kinematic = np.zeros((self._n, 8 + 7 * n_obj))  # ee pose, gripper, objects
+        scratch = mujoco.MjData(self._model)
+        quat = np.zeros(4)
+        for i in range(self._n):
+            scratch.qpos[:] = qpos[i]
+            mujoco.mj_kinematics(self._model, scratch)
+            kinematic[i, 0:3] = scratch.site_xpos[h.ee_site_id]
+            mujoco.mju_mat2Quat(quat, scratch.site_xmat[h.ee_site_id])
+            kinematic[i, 3:7] = quat
+            kinematic[i, 7] = 2.0 * qpos[i, self._finger_qadr]
+            if n_obj:
+                kinematic[i, 8:] = np.hstack(
+                    [scratch.xpos[self._object_ids], scratch.xquat[self._object_ids]]
+                ).ravel()
+        return np.hstack(
+            [
+                raw[:, : len(self.HEADER)],
+                qpos[:, h.arm_qpos_adr],
+                qvel[:, h.arm_dof_adr],
+                raw[:, self.cmd_cols],
+                kinematic,
+            ]
+        )
+
+    def as_dict(self) -> dict[str, np.ndarray]:
+        """The expanded records as one array per column."""
+        table = self.array()
+        return {name: table[:, i].copy() for i, name in enumerate(self.columns())}
+
+    def clear(self) -> None:
+        self._n = 0
+
+
+@dataclass
+class Event:
+    """Something that happened during a trial. ``t`` is trial time in [s]."""
+
+    t: float
+    kind: str
+    detail: str = ""
+
+    def as_dict(self) -> dict[str, Any]:
+        return {"t": self.t, "kind": self.kind, "detail": self.detail}
+
+
+@dataclass
+class LoopStatus:
+    """What the loop reports after each tick (for HUDs and scripts)."""
+
+    trial_active: bool = False
+    trial_time_s: float = 0.0
+    time_left_s: float = 0.0
+    mode: int = 0
+    subtasks: dict[str, bool] = field(default_factory=dict)
+    success: bool = False
+    outcome: str = "failed"
+    end_reason: str | None = None
+    metrics: dict[str, float] = field(default_factory=dict)
+
+
+class ControlLoop:
+    """Runs one task scene under one action map at a fixed rate.
+
+    Args:
+        scene: The compiled task scene (the loop owns it from now on).
+        action_map: The map turning axes into joint velocities; None for script-only use, in which
+            case :meth:`tick` must be given ``joint_velocity``.
+        config: Timing and safety settings.
+        seed: Seeds the first episode and, through it, every later reset.
+    """
+
+    def __init__(
+        self,
+        scene: Scene,
+        action_map: ActionMap | None,
+        *,
+        config: LoopConfig | None = None,
+        seed: int = 0,
+    ) -> None:
+        self.scene = scene
+        self.config = config or LoopConfig()
+        self.action_map = action_map
+        robot = scene.robot
+        if action_map is not None and action_map.state_dim != robot.n_joints:
+            raise ConfigError(
+                f"action map {action_map.name!r} has state_dim {action_map.state_dim} but robot "
+                f"{robot.name!r} has {robot.n_joints} joints"
+            )
+        self.model, self.data = scene.model, scene.data
+        self.model.opt.timestep = self.config.tick_s / self.config.substeps
+        self.tick_s = self.config.tick_s
+        self.time_limit_s = self.config.time_limit_s or scene.task.time_limit_s
+        self.n_modes = action_map.n_modes if action_map is not None else 1
+
+        self._qadr = scene.handles.arm_qpos_adr
+        self._dadr = scene.handles.arm_dof_adr
+        self._arm_act = _as_slice(scene.arm_actuator_ids)
+        self._grip_act = scene.gripper_actuator_id
+        self._vlim = robot.velocity_limit
+        self._neg_vlim = -robot.velocity_limit
+        self._zeros = np.zeros(robot.n_joints)
+        # Slices instead of index arrays where the addresses are contiguous (they always are for a
+        # serial arm attached first); fancy indexing allocates on every tick.
+        self._qslice = _as_slice(self._qadr)
+        self._dslice = _as_slice(self._dadr)
+        self._lo = robot.q_lower + self.config.limit_margin
+        self._hi = robot.q_upper - self.config.limit_margin
+        self._n = robot.n_joints
+
+        self.log = TickLog(scene)
+        self.events: list[Event] = []
+        self._reset_rng = np.random.default_rng(seed)
+        self.episode_seed = seed
+        self.status = LoopStatus()
+        self._prev = NEUTRAL  # the previous command, for button edges (kept across resets)
+        self._begin_episode(seed)
+
+    # ---------------------------------------------------------------------------------------------
+    # Episode and trial control.
+
+    def _begin_episode(self, seed: int) -> None:
+        self.scene.reset(seed)
+        self.episode_seed = seed
+        self.q_target = self.data.qpos[self._qadr].copy()
+        self.mode = 0
+        self._tick_in_trial = 0
+        if self.action_map is not None:
+            self.action_map.reset()
+
+    def reset_episode(self, *, voluntary: bool = True, reason: str = "") -> None:
+        """Reset the scene to a fresh seeded episode; the trial (and its clock) goes on."""
+        seed = int(self._reset_rng.integers(0, 2**31 - 1))
+        if self.status.trial_active:
+            kind = "reset_voluntary" if voluntary else "reset_involuntary"
+            self.events.append(Event(self.status.trial_time_s, kind, reason))
+        mode = self.mode
+        self._begin_episode(seed)
+        self.mode = mode if self.status.trial_active else 0
+
+    def start_trial(self) -> None:
+        """Begin a trial: clear the log and events, start the clock."""
+        if self.status.trial_active:
+            return
+        self.log.clear()
+        self.events = []
+        self.status = LoopStatus(
+            trial_active=True,
+            time_left_s=self.time_limit_s,
+            mode=self.mode,
+            subtasks={name: False for name in self.scene.task.subtask_names},
+        )
+        self._tick_in_trial = 0
+        self.events.append(Event(0.0, "trial_start", ""))
+
+    def end_trial(self, reason: str) -> None:
+        """End the running trial with ``reason`` (success, timeout, participant, aborted)."""
+        if not self.status.trial_active:
+            return
+        self.status.trial_active = False
+        self.status.end_reason = reason
+        self.events.append(Event(self.status.trial_time_s, "trial_end", reason))
+
+    # ---------------------------------------------------------------------------------------------
+    # The tick.
+
+    def tick(self, command: Command = NEUTRAL, joint_velocity: np.ndarray | None = None) -> LoopStatus:
+        """Advance one tick. ``joint_velocity`` (n,) in [rad/s], if given, replaces the map's output."""
+        status = self.status
+        prev = self._prev
+        self._prev = command
+        # Buttons act on their rising edge.
+        if command.start and not prev.start:
+            if status.trial_active:
+                self.end_trial("participant")
+            else:
+                self.start_trial()
+                status = self.status
+        if command.reset and not prev.reset:
+            self.reset_episode(voluntary=True)
+        if command.mode and not prev.mode and self.n_modes > 1:
+            self.mode = (self.mode + 1) % self.n_modes
+            status.mode = self.mode
+            if status.trial_active:
+                self.events.append(Event(status.trial_time_s, "mode_switch", str(self.mode)))
+
+        active = status.trial_active
+        q = self.q_target
+        if not active:
+            velocity = self._zeros
+        elif joint_velocity is not None:
+            velocity = np.asarray(joint_velocity, dtype=float)
+            if velocity.shape != (self._n,) or not math.isfinite(float(velocity @ velocity)):
+                raise InvalidInputError(
+                    f"joint_velocity must be {self._n} finite numbers, got {velocity!r}"
+                )
+        else:
+            velocity = self.action_map.velocity(q, command.clipped_axes(), self.mode)
+            if not math.isfinite(float(velocity @ velocity)):
+                # A map that produces NaN or inf must never move the arm.
+                velocity = self._zeros
+
+        # Velocity limits, then the position-limit margin, then the anti-windup bound. The small
+        # arrays make np.clip's overhead dominate, hence minimum/maximum in place.
+        target = np.minimum(velocity, self._vlim)
+        np.maximum(target, self._neg_vlim, out=target)
+        target *= self.tick_s
+        target += q
+        np.minimum(target, self._hi, out=target)
+        np.maximum(target, self._lo, out=target)
+        data = self.data
+        measured = data.qpos[self._qslice]
+        err = self.config.max_tracking_error
+        np.minimum(target, measured + err, out=target)
+        np.maximum(target, measured - err, out=target)
+        velocity = (target - q) * self.config.rate_hz
+        self.q_target = target
+        data.ctrl[self._arm_act] = target
+        grip = command.gripper if active else 0.0
+        data.ctrl[self._grip_act] = self.scene.robot.gripper_ctrl(grip)
+
+        model = self.model
+        for _ in range(self.config.substeps):
+            mujoco.mj_step(model, data)
+
+        if not active:
+            return status
+        self._tick_in_trial += 1
+        status.trial_time_s = self._tick_in_trial * self.tick_s
+        status.time_left_s = max(0.0, self.time_limit_s - status.trial_time_s)
+        self._record(command, velocity)
+        if self._tick_in_trial % self.config.evaluate_every == 0:
+            self._evaluate()
+        if status.trial_active and status.trial_time_s >= self.time_limit_s - 1e-9:
+            self.end_trial("timeout")
+        return status
+
+    def _record(self, command: Command, velocity: np.ndarray) -> None:
+        data, log = self.data, self.log
+        row = log.next_row()
+        axes = command.axes
+        row[0:8] = (
+            self.status.trial_time_s,
+            axes[0],
+            axes[1],
+            command.gripper,
+            command.mode,
+            command.reset,
+            command.start,
+            self.mode,
+        )
+        row[log.qpos_cols] = data.qpos
+        row[log.qvel_cols] = data.qvel
+        row[log.cmd_cols] = velocity
+
+    def _evaluate(self) -> None:
+        status = self.status
+        result = self.scene.task.evaluate(self.data)
+        for name, done in result.subtasks.items():
+            if done and not status.subtasks.get(name, False):
+                status.subtasks[name] = True
+                self.events.append(Event(status.trial_time_s, "subtask", name))
+        status.metrics = dict(result.metrics)
+        status.outcome = result.outcome
+        if result.success:
+            status.success = True
+            self.end_trial("success")
+        elif result.involuntary_reset:
+            self.reset_episode(voluntary=False, reason=result.involuntary_reset)
+
+    # ---------------------------------------------------------------------------------------------
+    # Running for a while.
+
+    def run(
+        self,
+        source: Callable[[ControlLoop], Command],
+        *,
+        seconds: float,
+        paced: bool = False,
+        on_tick: Callable[[ControlLoop, float], None] | None = None,
+        before_tick: Callable[[ControlLoop], None] | None = None,
+    ) -> int:
+        """Tick for ``seconds`` of simulated time, reading input from ``source(loop)`` each tick.
+
+        With ``paced``, ticks are held to the wall clock at ``rate_hz``. ``on_tick(loop, tick_s)``
+        gets each tick's wall duration in [s]; ``before_tick(loop)`` runs just before each tick
+        (after the pacing sleep). Returns the number of deadline misses (ticks that
+        finished after their deadline; always 0 when not paced).
+        """
+        n_ticks = int(round(seconds * self.config.rate_hz))
+        misses = 0
+        clock = time.perf_counter
+        next_deadline = clock() + self.tick_s
+        for _ in range(n_ticks):
+            if before_tick is not None:
+                before_tick(self)
+            command = source(self)  # the latest input, as a server would hold it
+            started = clock()
+            self.tick(command)
+            finished = clock()
+            if on_tick is not None:
+                on_tick(self, finished - started)
+            if paced:
+                if finished > next_deadline:
+                    misses += 1
+                    next_deadline = finished  # do not try to catch up with a burst
+                else:
+                    _sleep_until(next_deadline, clock)
+                next_deadline += self.tick_s
+        return misses
+
+    def ticks(self) -> dict[str, np.ndarray]:
+        return self.log.as_dict()
+
+
+def _as_slice(indices: np.ndarray) -> slice | np.ndarray:
+    """``indices`` as a slice when they are consecutive, else unchanged."""
+    indices = np.asarray(indices)
+    if len(indices) and np.array_equal(indices, np.arange(indices[0], indices[0] + len(indices))):
+        return slice(int(indices[0]), int(indices[0]) + len(indices))
+    return indices
+
+
+def _sleep_until(deadline: float, clock: Callable[[], float]) -> None:
+    """Sleep to within ~0.2 ms of ``deadline``, then spin the rest (sleep alone overshoots)."""
+    remaining = deadline - clock()
+    if remaining > 0.0005:
+        time.sleep(remaining - 0.0003)
+    while clock() < deadline:
+        pass

@@ -1,0 +1,1 @@
+"""Simulation: robots, tasks and scenes, all built in code with ``mujoco.MjSpec``."""
