@@ -17,6 +17,7 @@ from server.errors import TeleopStudyError
 COMMAND_MODULES = (
     "server.commands.sim",
     "server.commands.serve",
+    "server.commands.pilot",
     "server.commands.study",
     "models.commands",
     "analysis.commands",

@@ -188,8 +188,9 @@ def test_voluntary_reset_restores_home_and_is_an_event(loop):
     for _ in range(3):  # held: one reset
         loop.tick(Command(reset=True))
     resets = [e for e in loop.events if e.kind == "reset_voluntary"]
-    assert len(resets) == 1
+    assert len(resets) == 1 and resets[0].t == pytest.approx(0.30)
     assert loop.status.trial_active, "a reset does not end the trial"
+    assert loop.status.trial_time_s == pytest.approx(0.33), "nor restart its clock"
     np.testing.assert_allclose(loop.q_target, loop.scene.robot.q_home, atol=1e-12)
 
 

@@ -8,8 +8,12 @@ before the loop's limit clipping would distort the motion. Because W and J depen
 step is linear in ξ: zero twist gives zero velocity and -ξ gives -q_dot, which is what lets
 Cartesian mode switching claim zero drift and oddness.
 
-This was chosen over a QP (mink) on cost: one step here is a Jacobian plus a 6x6 solve, tens of
-microseconds, against hundreds for a QP, and the tick budget is shared with the physics.
+This was chosen over mink's QP on measured cost, with the same behaviour at the limits. On the
+Panda at its home pose, one step here took 35-70 µs against 470 µs for ``mink.solve_ik`` (DAQP,
+``ConfigurationLimit``) in the same run; driving +x at 0.15 m/s for 6 s into the workspace
+boundary, both moved the gripper 0.359 m, drifted the same 0.147 m in z as the arm stretched out,
+and kept every joint 0.40 rad from its limits. The tick budget is shared with the physics, so the
+cheaper step wins.
 """
 
 from __future__ import annotations

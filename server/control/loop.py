@@ -305,6 +305,7 @@ class ControlLoop:
         self.episode_seed = seed
         self.status = LoopStatus()
         self._prev = NEUTRAL  # the previous command, for button edges (kept across resets)
+        self._tick_in_trial = 0
         self._begin_episode(seed)
 
     # ---------------------------------------------------------------------------------------------
@@ -315,7 +316,6 @@ class ControlLoop:
         self.episode_seed = seed
         self.q_target = self.data.qpos[self._qadr].copy()
         self.mode = 0
-        self._tick_in_trial = 0
         if self.action_map is not None:
             self.action_map.reset()
 

@@ -11,6 +11,7 @@ import numpy as np
 
 from server.sim.kinematics import new_spec
 from server.sim.robots import RobotInfo, get_robot
+from server.sim.robots.menagerie import use_menagerie_visuals
 from server.sim.builders import add_fixture_box
 from server.sim.robots.base import WORLD_CONAFFINITY, WORLD_CONTYPE
 from server.sim.tasks import get_task
@@ -42,6 +43,9 @@ class Scene:
         spec.modelname = f"{task}_{self.robot_name}"
         _add_room(spec)
         self.robot: RobotInfo = definition.attach(spec, spec.worldbody)
+        # Menagerie meshes replace the primitives' looks when MENAGERIE_ROOT holds them (the
+        # kinematics, masses and contacts stay those of the built-in model).
+        use_menagerie_visuals(spec, self.robot)
         # The base stands on the table; their contact is not a collision.
         spec.add_exclude(bodyname1="world", bodyname2="robot_base")
         self.task.build(spec, self.robot)

@@ -26,6 +26,7 @@ WORLD_CONTYPE, WORLD_CONAFFINITY = 1, 3
 
 EE_SITE = "ee_site"
 GRIPPER_ACTUATOR = "gripper"
+GRIPPER_TENDON = "gripper_split"
 
 
 @dataclass(frozen=True)
@@ -241,7 +242,7 @@ def add_parallel_gripper(
     rgba: tuple[float, ...] = (0.3, 0.3, 0.32, 1.0),
     pad_rgba: tuple[float, ...] = (0.1, 0.1, 0.1, 1.0),
 ) -> tuple[list[str], list[str]]:
-    """Two fingers sliding along the hand's y axis, coupled by an equality, driven by ``gripper``.
+    """Two fingers sliding along the hand's y axis, kept symmetric, driven by ``gripper``.
 
     The hand's z axis points out of the palm. Each finger travels ``finger_travel`` [m] from closed
     to open; ``finger_offset`` is the palm-to-finger-base distance along z. The ``ee_site`` is at
@@ -280,19 +281,28 @@ def add_parallel_gripper(
         pad.solref = [0.01, 1]
         pad.solimp = [0.95, 0.99, 0.001, 0.5, 2]
         pads.append(pad_name)
+    # The actuator pulls a tendon that averages both finger joints, so each finger gets half of the
+    # grip force and the equality only has to keep them symmetric. Driving one finger and leaving the
+    # other to a soft equality lets a pinched object push the pair sideways (about 6 mm off centre).
     coupling = spec.add_equality(
         type=mujoco.mjtEq.mjEQ_JOINT, name1="finger_left_joint", name2="finger_right_joint"
     )
     coupling.data[0:5] = [0.0, 1.0, 0.0, 0.0, 0.0]  # right = 0 + 1 * left
+    coupling.solref = [0.005, 1.0]
+    coupling.solimp = [0.95, 0.99, 0.001, 0.5, 2]
+    split = spec.add_tendon(name=GRIPPER_TENDON)
+    split.wrap_joint("finger_left_joint", 0.5)
+    split.wrap_joint("finger_right_joint", 0.5)
     act = spec.add_actuator(
         name=GRIPPER_ACTUATOR,
-        target="finger_left_joint",
-        trntype=mujoco.mjtTrn.mjTRN_JOINT,
+        target=GRIPPER_TENDON,
+        trntype=mujoco.mjtTrn.mjTRN_TENDON,
         ctrlrange=[0.0, finger_travel],
         ctrllimited=mujoco.mjtLimited.mjLIMITED_TRUE,
-        forcerange=[-40.0, 40.0],
+        forcerange=[-100.0, 100.0],
         forcelimited=mujoco.mjtLimited.mjLIMITED_TRUE,
     )
-    act.set_to_position(kp=1000.0, kv=40.0)
+    # Tendon length is the mean finger travel [m]; 2000 N/m on it is 1000 N/m on each finger.
+    act.set_to_position(kp=2000.0, kv=40.0)
     hand.add_site(name=EE_SITE, pos=[0, 0, tcp_offset], size=[0.008, 0, 0], rgba=[1, 0.3, 0.1, 0.6])
     return pads, bodies

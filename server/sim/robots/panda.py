@@ -68,7 +68,7 @@ class Panda(RobotDefinition):
             q_lower=PANDA_Q_LOWER,
             q_upper=PANDA_Q_UPPER,
             link_radii=[0.06, 0.06, 0.06, 0.055, 0.055, 0.05, 0.045],
-            kp=[4500.0, 4500.0, 3500.0, 3500.0, 2000.0, 2000.0, 2000.0],
+            kp=[6000.0] * 7,
         )
         # Joint 7's link carries the flange; the hand is rotated -45 deg about z as on the real arm.
         arm_geom(

@@ -1,0 +1,73 @@
+"""Simulated-participant subcommands: ``screen``."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+from server.errors import ConfigError
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser(
+        "screen",
+        help="screen a map with simulated participants against cartesian_ms",
+        description=(
+            "Run simulated participants (a seeded user model that probes the map the way a person "
+            "learns what the stick does) on one task with the given map and with cartesian_ms, "
+            "same scene and participant seeds, and report success rate and time for both."
+        ),
+    )
+    p.add_argument("checkpoint", help="a map checkpoint file, or the name of an engineered map")
+    p.add_argument("--task", required=True, help="registered task name")
+    p.add_argument("--participants", type=int, default=5, help="number of simulated participants (default 5)")
+    p.add_argument("--robot", default=None, help="robot, for a map given by name (default: the task's)")
+    p.add_argument("--seed", type=int, default=0, help="first scene and participant seed (default 0)")
+    p.add_argument("--time-limit", type=float, default=None, help="trial time limit in s (default: the task's)")
+    p.add_argument("--json", action="store_true", help="print JSON")
+    p.set_defaults(func=cmd_screen)
+
+
+def _load_map(spec: str, robot: str | None, task: str):
+    from models import action_map_names, make_action_map
+    from server.sim.tasks import get_task
+
+    path = Path(spec)
+    if path.is_file():
+        from models import load_action_map
+
+        return load_action_map(path)
+    if spec in action_map_names():
+        return make_action_map(spec, robot or get_task(task).default_robot)
+    raise ConfigError(
+        f"{spec!r} is neither a checkpoint file nor a registered map; maps: {', '.join(action_map_names())}"
+    )
+
+
+def cmd_screen(args: argparse.Namespace) -> int:
+    from server.pilot.screen import screen_map
+    from server.sim.tasks import get_task
+
+    get_task(args.task)  # unknown task -> clear error before any work
+    if args.participants < 1:
+        raise ConfigError(f"--participants must be at least 1, got {args.participants}")
+    action_map = _load_map(args.checkpoint, args.robot, args.task)
+    report = screen_map(
+        action_map,
+        task=args.task,
+        participants=args.participants,
+        seed=args.seed,
+        time_limit_s=args.time_limit,
+    )
+    if args.json:
+        print(json.dumps(report, indent=2))
+        return 0
+    print(f"screening {report['map']} on {report['task']} ({report['robot']}), {args.participants} participants")
+    for name, summary in ((report["map"], report["map_result"]), (report["baseline"], report["baseline_result"])):
+        print(
+            f"  {name:<14} success {summary['success_rate']:.0%} ± {summary['success_std']:.2f}"
+            f"  mean time {summary['mean_time_s']:.1f} s  mode switches {summary['mean_mode_switches']:.1f}"
+            f"  resets {summary['mean_resets']:.1f}"
+        )
+    return 0

@@ -1,0 +1,341 @@
+"""A seeded model of a participant who drives the same inputs a person does.
+
+The participant works through the task's subgoals (the waypoints of its expert plan: approach,
+grasp, carry, pour, place). It cannot command the end effector directly: like a person learning
+what the stick does, it *probes the action map* at the current state. Every decision it
+
+1. estimates, for each mode, the local effect of the two axes by probing ``f(x, ±e_i, mode)`` and
+   pushing the joint velocities through the arm's Jacobian;
+2. solves for the stick deflection (within the unit disc) whose motion best reduces the pose error
+   to the current subgoal, then checks that candidate and a ring of others against the map itself
+   with a one-step look-ahead of the forward kinematics;
+3. switches mode when another mode would advance the subgoal clearly more than the current one
+   (how clearly is its ``switch_reluctance``), one button press at a time, as a person must;
+4. closes or opens the gripper as the subgoal asks, and presses reset when it has made no progress
+   for ``stuck_after_s``.
+
+Its skill is set by :class:`ParticipantSkill`: reaction delay, input noise, input (decision) rate and
+willingness to switch modes. Everything random comes from its seeded generator.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from models.base import ActionMap
+from server.control.expert import rotation_error
+from server.control.loop import Command, ControlLoop
+from server.sim.kinematics import RobotKinematics
+from server.sim.tasks.base import Waypoint
+
+# Metres of position error that one radian of orientation error counts as: little while the
+# gripper is far from the subgoal, more once it is close, so that (like a person) the participant
+# lines the gripper up once it is near, even where that costs a little position on a coupled arm.
+ROTATION_WEIGHT_FAR_M = 0.15
+ROTATION_WEIGHT_NEAR_M = 0.6
+NEAR_M = 0.04
+
+
+@dataclass(frozen=True)
+class ParticipantSkill:
+    """How skilled the simulated participant is.
+
+    Attributes:
+        reaction_delay_s: Delay between deciding on an input and it reaching the stick, in [s].
+        input_noise: Std of the noise on each axis (stick units, before clipping to [-1, 1]).
+        input_rate_hz: Decisions per second; the stick is held between decisions.
+        switch_reluctance: The participant leaves its mode only when the mode gives less than
+            ``1 - switch_reluctance`` of the progress the best mode would; 0 switches eagerly, values
+            near 1 hardly ever.
+        stuck_after_s: Press reset after this long without progress on a subgoal, in [s].
+        lookahead_s: Horizon of the participant's one-step prediction, in [s].
+        approach_s: Time in which the participant means to close the remaining error, in [s];
+            it sets how far the stick is pushed near a target.
+        min_dwell_s: Once in a mode, stay at least this long unless it does nothing for the
+            subgoal, in [s]; people do not flick between modes.
+        max_resets: Give up resetting after this many (and let the time run out).
+    """
+
+    reaction_delay_s: float = 0.15
+    input_noise: float = 0.05
+    input_rate_hz: float = 10.0
+    switch_reluctance: float = 0.5
+    stuck_after_s: float = 12.0
+    lookahead_s: float = 0.1
+    approach_s: float = 0.6
+    min_dwell_s: float = 1.0
+    max_resets: int = 3
+
+
+@dataclass
+class _Subgoal:
+    waypoint: Waypoint
+    rotation: np.ndarray | None
+    held_ticks: int = 0
+
+
+@dataclass
+class ParticipantLog:
+    """What the participant did, for reports and tests."""
+
+    mode_presses: int = 0
+    resets: int = 0
+    subgoals_reached: int = 0
+    decisions: int = 0
+    events: list[str] = field(default_factory=list)
+
+
+class SimulatedParticipant:
+    """Drives a :class:`ControlLoop` through its :class:`Command` input only.
+
+    Args:
+        loop: The loop to drive (its scene, task and action map are what the participant sees).
+        seed: Seeds the participant's noise.
+        skill: Skill parameters.
+    """
+
+    def __init__(self, loop: ControlLoop, *, seed: int, skill: ParticipantSkill | None = None) -> None:
+        if loop.action_map is None:
+            raise ValueError("a simulated participant needs a loop with an action map")
+        self.loop = loop
+        self.map: ActionMap = loop.action_map
+        self.skill = skill or ParticipantSkill()
+        self.rng = np.random.default_rng([seed, 7])
+        self.kinematics = RobotKinematics(loop.scene.robot_name)
+        self.log = ParticipantLog()
+        self._decide_every = max(1, int(round(loop.config.rate_hz / self.skill.input_rate_hz)))
+        delay_ticks = int(round(self.skill.reaction_delay_s * loop.config.rate_hz))
+        self._pipeline: deque[Command] = deque([Command()] * delay_ticks)
+        self._ticks = 0
+        self._axes = (0.0, 0.0)
+        self._gripper = 0.0
+        self._press_mode = False
+        self._press_reset = False
+        self._target_mode: int | None = None
+        self._last_pressed = False
+        self._mode_since = 0
+        self._best_error = np.inf
+        self._since_progress = 0
+        self._plan: list[_Subgoal] = []
+        self._episode_seed = None
+
+    # ---- plan ------------------------------------------------------------------------------------
+
+    def _replan(self) -> None:
+        data = self.loop.scene.data
+        rng = np.random.default_rng([self.loop.episode_seed, 3])
+        ee = self.loop.scene.handles.ee_site_id
+        start_rotation = data.site_xmat[ee].reshape(3, 3).copy()
+        plan = []
+        for waypoint in self.loop.scene.task.expert_plan(data, rng):
+            rotation = None if waypoint.rotation is None else np.asarray(waypoint.rotation, dtype=float)
+            plan.append(_Subgoal(waypoint, rotation if rotation is not None else None))
+        self._start_rotation = start_rotation
+        self._plan = plan
+        self._episode_seed = self.loop.episode_seed
+        self._best_error = np.inf
+        self._since_progress = 0
+
+    def _rotation_weight(self, position: np.ndarray, goal: _Subgoal) -> float:
+        far = float(np.linalg.norm(np.asarray(goal.waypoint.position) - position)) > NEAR_M
+        return ROTATION_WEIGHT_FAR_M if far else ROTATION_WEIGHT_NEAR_M
+
+    def _pose_error(
+        self, position: np.ndarray, rotation: np.ndarray, goal: _Subgoal, weight: float | None = None
+    ) -> float:
+        error = float(np.linalg.norm(np.asarray(goal.waypoint.position) - position))
+        if goal.rotation is not None:
+            weight = self._rotation_weight(position, goal) if weight is None else weight
+            error += weight * float(np.linalg.norm(rotation_error(rotation, goal.rotation)))
+        return error
+
+    # ---- the stick -------------------------------------------------------------------------------
+
+    def _score(
+        self, q: np.ndarray, action: np.ndarray, mode: int, goal: _Subgoal, now: float, weight: float
+    ) -> float:
+        """Predicted reduction of the pose error after ``lookahead_s`` of ``action`` in ``mode``."""
+        velocity = self.map.velocity(q, action, mode)
+        position, rotation = self.kinematics.ee_pose(q + self.skill.lookahead_s * velocity)
+        return now - self._pose_error(position, rotation, goal, weight)
+
+    def _best_action(self, q: np.ndarray, mode: int, goal: _Subgoal) -> tuple[np.ndarray, float]:
+        """The stick deflection that best advances ``goal`` in ``mode``, and its predicted gain."""
+        # Local linear model of the map around zero input, through the Jacobian: twist = G a.
+        jacobian = self.kinematics.ee_jacobian(q)  # (6, n)
+        columns = []
+        for axis in range(2):
+            unit = np.zeros(2)
+            unit[axis] = 1.0
+            columns.append(
+                0.5 * (self.map.velocity(q, unit, mode) - self.map.velocity(q, -unit, mode))
+            )
+        gain = jacobian @ np.stack(columns, axis=1)  # (6, 2)
+        position, rotation = self.kinematics.ee_pose(q)
+        weight = self._rotation_weight(position, goal)
+        now = self._pose_error(position, rotation, goal, weight)
+        desired = np.zeros(6)
+        desired[:3] = np.asarray(goal.waypoint.position) - position
+        if goal.rotation is not None:
+            desired[3:] = weight * rotation_error(rotation, goal.rotation)
+            gain = gain.copy()
+            gain[3:] *= weight
+        else:
+            gain = gain[:3]
+            desired = desired[:3]
+        # A person slows down near the target: the deflection asked for closes the error in
+        # ``approach_s``, and no candidate pushes the stick further than that deflection warrants.
+        candidates = []
+        solution, *_ = np.linalg.lstsq(gain, desired / self.skill.approach_s, rcond=None)
+        norm = float(np.linalg.norm(solution))
+        if not np.isfinite(norm):
+            norm = 0.0
+        if norm > 1e-9:
+            candidates.append(solution / max(1.0, norm))
+        radius = min(1.0, max(norm, 0.15))
+        for angle in np.linspace(0.0, 2 * np.pi, 8, endpoint=False):
+            candidates.append(radius * np.array([np.cos(angle), np.sin(angle)]))
+        scores = [self._score(q, a, mode, goal, now, weight) for a in candidates]
+        best = int(np.argmax(scores))
+        return candidates[best], float(scores[best])
+
+    def _decide(self) -> None:
+        loop = self.loop
+        status = loop.status
+        if self._episode_seed != loop.episode_seed or not self._plan:
+            self._replan()
+        self._press_mode = False
+        self._press_reset = False
+        if not self._plan:
+            self._axes = (0.0, 0.0)
+            return
+        goal = self._plan[0]
+        self._gripper = float(goal.waypoint.gripper)
+        data = loop.scene.data
+        ee = loop.scene.handles.ee_site_id
+        position = data.site_xpos[ee].copy()
+        rotation = data.site_xmat[ee].reshape(3, 3).copy()
+        now = self._pose_error(position, rotation, goal)
+        reached = float(np.linalg.norm(np.asarray(goal.waypoint.position) - position)) <= max(
+            goal.waypoint.tolerance_m, 0.012
+        ) and (goal.rotation is None or np.linalg.norm(rotation_error(rotation, goal.rotation)) < 0.1)
+        if reached:
+            goal.held_ticks += self._decide_every
+            self._axes = (0.0, 0.0)
+            if goal.held_ticks * loop.tick_s >= max(goal.waypoint.hold_s, 0.3):
+                self._plan.pop(0)
+                self.log.subgoals_reached += 1
+                self._best_error = np.inf
+                self._since_progress = 0
+            return
+
+        # Progress bookkeeping: reset when stuck on one subgoal for too long.
+        if now < self._best_error - 0.005:
+            self._best_error = now
+            self._since_progress = 0
+        else:
+            self._since_progress += self._decide_every
+        if (
+            self._since_progress * loop.tick_s > self.skill.stuck_after_s
+            and self.log.resets < self.skill.max_resets
+        ):
+            self._press_reset = True
+            self.log.resets += 1
+            self.log.events.append(f"reset at {status.trial_time_s:.1f}s")
+            self._since_progress = 0
+            self._axes = (0.0, 0.0)
+            return
+
+        q = loop.q_target.copy()
+        if self._target_mode is not None and self._target_mode != loop.mode:
+            # Still pressing through the modes towards the one chosen; release between presses.
+            self._press_mode = not self._last_pressed
+            self._last_pressed = self._press_mode
+            if self._press_mode:
+                self.log.mode_presses += 1
+            self._axes = (0.0, 0.0)
+            return
+        if self._target_mode is not None:
+            self._mode_since = self._ticks  # arrived in the chosen mode
+        self._target_mode = None
+        self._last_pressed = False
+        options = {loop.mode: self._best_action(q, loop.mode, goal)}
+        if self.map.n_modes > 1:
+            for mode in range(self.map.n_modes):
+                if mode != loop.mode:
+                    options[mode] = self._best_action(q, mode, goal)
+            best_mode = max(options, key=lambda m: options[m][1])
+            best_gain = options[best_mode][1]
+            current_gain = options[loop.mode][1]
+            dwelt = (self._ticks - self._mode_since) * loop.tick_s >= self.skill.min_dwell_s
+            useless = current_gain <= 1e-4
+            if (
+                best_gain > 1e-4
+                and (dwelt or useless)
+                and current_gain < (1.0 - self.skill.switch_reluctance) * best_gain
+            ):
+                self._target_mode = best_mode
+                self._press_mode = True
+                self._last_pressed = True
+                self.log.mode_presses += 1
+                self._axes = (0.0, 0.0)
+                return
+        action = options[loop.mode][0]
+        noisy = action + self.rng.normal(0.0, self.skill.input_noise, 2)
+        self._axes = (float(np.clip(noisy[0], -1.0, 1.0)), float(np.clip(noisy[1], -1.0, 1.0)))
+        self.log.decisions += 1
+
+    def command(self) -> Command:
+        """This tick's input (call once per tick, before the loop ticks)."""
+        if self._ticks % self._decide_every == 0 and self.loop.status.trial_active:
+            self._decide()
+            # A press lasts one decision period: held on this tick, released on the next ones.
+            fresh = Command(
+                axes=self._axes, gripper=self._gripper, mode=self._press_mode, reset=self._press_reset
+            )
+        else:
+            fresh = Command(axes=self._axes, gripper=self._gripper)
+        self._ticks += 1
+        self._pipeline.append(fresh)
+        return self._pipeline.popleft()
+
+
+@dataclass
+class TrialOutcome:
+    """The result of one simulated trial."""
+
+    success: bool
+    outcome: str
+    duration_s: float
+    mode_switches: int
+    resets_voluntary: int
+    resets_involuntary: int
+    end_reason: str
+    loop: ControlLoop
+
+
+def run_simulated_trial(
+    loop: ControlLoop, *, seed: int, skill: ParticipantSkill | None = None
+) -> TrialOutcome:
+    """Run one trial with a fresh simulated participant until success or the time limit."""
+    participant = SimulatedParticipant(loop, seed=seed, skill=skill)
+    loop.start_trial()
+    limit_ticks = int(round(loop.time_limit_s * loop.config.rate_hz)) + 1
+    for _ in range(limit_ticks):
+        loop.tick(participant.command())
+        if not loop.status.trial_active:
+            break
+    kinds = [e.kind for e in loop.events]
+    return TrialOutcome(
+        success=bool(loop.status.success),
+        outcome=loop.status.outcome if loop.status.success else loop.status.outcome,
+        duration_s=loop.status.trial_time_s,
+        mode_switches=kinds.count("mode_switch"),
+        resets_voluntary=kinds.count("reset_voluntary"),
+        resets_involuntary=kinds.count("reset_involuntary"),
+        end_reason=loop.status.end_reason or "",
+        loop=loop,
+    )

@@ -1,0 +1,69 @@
+"""Screening a map with simulated participants before a study: success and time against
+``cartesian_ms`` on the same task, the same scene seeds and the same participant seeds."""
+
+from __future__ import annotations
+
+from dataclasses import asdict
+
+import numpy as np
+
+from models import make_action_map
+from models.base import ActionMap
+from server.control.loop import ControlLoop
+from server.pilot.participant import ParticipantSkill, run_simulated_trial
+from server.sim.scene import Scene
+
+
+def _summarise(outcomes: list) -> dict:
+    durations = np.array([o.duration_s for o in outcomes])
+    successes = np.array([o.success for o in outcomes], dtype=float)
+    succeeded = durations[successes > 0]
+    return {
+        "trials": len(outcomes),
+        "success_rate": round(float(successes.mean()), 4),
+        "success_std": round(float(np.sqrt(successes.mean() * (1 - successes.mean()))), 4),
+        "mean_time_s": round(float(durations.mean()), 2),
+        "mean_success_time_s": round(float(succeeded.mean()), 2) if len(succeeded) else None,
+        "mean_mode_switches": round(float(np.mean([o.mode_switches for o in outcomes])), 2),
+        "mean_resets": round(float(np.mean([o.resets_voluntary + o.resets_involuntary for o in outcomes])), 2),
+        "outcomes": {k: int(sum(o.outcome == k for o in outcomes)) for k in sorted({o.outcome for o in outcomes})},
+    }
+
+
+def screen_map(
+    action_map: ActionMap,
+    *,
+    task: str,
+    participants: int,
+    seed: int = 0,
+    skill: ParticipantSkill | None = None,
+    baseline: str = "cartesian_ms",
+    time_limit_s: float | None = None,
+) -> dict:
+    """Run ``participants`` simulated participants with ``action_map`` and with ``baseline``.
+
+    Participant i uses scene seed ``seed + i`` and the same participant seed for both maps, so the
+    comparison is paired.
+    """
+    from server.control.loop import LoopConfig
+
+    robot = action_map.robot
+    config = LoopConfig(time_limit_s=time_limit_s)
+    results: dict[str, list] = {"map": [], "baseline": []}
+    baseline_map = make_action_map(baseline, robot)
+    for i in range(participants):
+        for key, candidate in (("map", action_map), ("baseline", baseline_map)):
+            loop = ControlLoop(Scene(task, robot), candidate, config=config, seed=seed + i)
+            results[key].append(run_simulated_trial(loop, seed=seed + i, skill=skill))
+    report = {
+        "task": task,
+        "robot": robot,
+        "map": action_map.name,
+        "baseline": baseline,
+        "participants": participants,
+        "seed": seed,
+        "skill": asdict(skill or ParticipantSkill()),
+        "map_result": _summarise(results["map"]),
+        "baseline_result": _summarise(results["baseline"]),
+    }
+    return report

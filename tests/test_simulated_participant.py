@@ -1,0 +1,85 @@
+"""Simulated participants: they drive only the stick and buttons, finish tasks through the map,
+are reproducible from their seed, and screen a map against cartesian_ms."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from models import make_action_map
+from server.cli import main
+from server.control.loop import ControlLoop, LoopConfig
+from server.pilot.participant import ParticipantSkill, SimulatedParticipant, run_simulated_trial
+from server.sim.scene import Scene
+
+
+def trial(task: str, map_name: str, seed: int, skill: ParticipantSkill | None = None, limit: float | None = None):
+    scene = Scene(task)
+    loop = ControlLoop(
+        scene, make_action_map(map_name, scene.robot_name), config=LoopConfig(time_limit_s=limit), seed=seed
+    )
+    return run_simulated_trial(loop, seed=seed, skill=skill)
+
+
+@pytest.mark.parametrize(("task", "seed"), [("pick_place", 0), ("barrier", 1)])
+def test_finishes_a_task_with_cartesian_mode_switching(task, seed):
+    result = trial(task, "cartesian_ms", seed)
+    assert result.success and result.end_reason == "success"
+    assert result.mode_switches >= 2, "the task needs more than one mode, so the participant switched"
+    assert all(result.loop.status.subtasks.values())
+
+
+def test_only_the_stick_and_buttons_are_used():
+    scene = Scene("pick_place")
+    loop = ControlLoop(scene, make_action_map("cartesian_ms", "panda"), seed=2)
+    participant = SimulatedParticipant(loop, seed=2)
+    loop.start_trial()
+    for _ in range(300):
+        command = participant.command()
+        assert -1.0 <= min(command.axes) and max(command.axes) <= 1.0
+        loop.tick(command)  # no joint_velocity: everything goes through the action map
+    ticks = loop.ticks()
+    assert np.abs(ticks["axis_0"]).max() > 0.1 or np.abs(ticks["axis_1"]).max() > 0.1
+    assert ticks["button_mode"].sum() >= 1
+
+
+def test_reproducible_from_the_seed_and_varied_across_seeds():
+    first = trial("pick_place", "cartesian_ms", 3, limit=4.0).loop.ticks()
+    again = trial("pick_place", "cartesian_ms", 3, limit=4.0).loop.ticks()
+    other = trial("pick_place", "cartesian_ms", 4, limit=4.0).loop.ticks()
+    np.testing.assert_array_equal(first["axis_0"], again["axis_0"])
+    np.testing.assert_array_equal(first["q_0"], again["q_0"])
+    assert not np.array_equal(first["axis_0"], other["axis_0"])
+
+
+def test_reaction_delay_shifts_the_input():
+    quick = trial("pick_place", "cartesian_ms", 5, ParticipantSkill(reaction_delay_s=0.0), limit=2.0)
+    slow = trial("pick_place", "cartesian_ms", 5, ParticipantSkill(reaction_delay_s=0.5), limit=2.0)
+    first_move = lambda r: int(np.argmax(np.hypot(r.loop.ticks()["axis_0"], r.loop.ticks()["axis_1"]) > 0))  # noqa: E731
+    assert first_move(slow) - first_move(quick) == 50
+
+
+def test_a_stuck_participant_resets():
+    # joint_ms at a crawl makes no visible progress: the participant gives up and resets.
+    scene = Scene("pick_place")
+    loop = ControlLoop(scene, make_action_map("joint_ms", "panda", {"joint_speed": 0.001}), seed=0,
+                       config=LoopConfig(time_limit_s=8.0))
+    result = run_simulated_trial(loop, seed=0, skill=ParticipantSkill(stuck_after_s=2.0))
+    assert not result.success and result.resets_voluntary >= 1
+
+
+def test_screen_command_compares_with_cartesian_ms(capsys):
+    code = main(["screen", "joint_ms", "--task", "pick_place", "--participants", "1", "--time-limit", "20", "--json"])
+    assert code == 0
+    report = json.loads(capsys.readouterr().out)
+    assert report["map"] == "joint_ms" and report["baseline"] == "cartesian_ms"
+    assert report["baseline_result"]["success_rate"] == 1.0
+    assert report["map_result"]["trials"] == 1
+    assert set(report["map_result"]) >= {"success_rate", "mean_time_s", "mean_mode_switches", "success_std"}
+
+
+def test_screen_refuses_an_unknown_map(capsys):
+    assert main(["screen", "no_such_map", "--task", "pick_place"]) == 2
+    assert "is neither a checkpoint file nor a registered map" in capsys.readouterr().err
