@@ -1,0 +1,1 @@
+"""Alembic migrations of the teleop-study database (run through :mod:`server.storage.migrate`)."""

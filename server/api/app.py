@@ -1,0 +1,100 @@
+"""The FastAPI application factory.
+
+``create_app(settings)`` builds an app bound to its own engine (from ``settings``, or one passed in),
+so tests and several servers in one process never share a database by accident. Errors the
+services raise on purpose become JSON ``{"detail": message}`` responses with a fitting status.
+"""
+
+from __future__ import annotations
+
+from collections.abc import AsyncIterator
+from contextlib import asynccontextmanager
+
+from fastapi import FastAPI, Request
+from fastapi.responses import JSONResponse
+from sqlalchemy import Engine
+
+from server import __version__
+from server.core.config import Settings
+from server.errors import TeleopStudyError, UnknownNameError
+from server.protocols import ProtocolError, SurveyAnswerError
+from server.security import WeakPasswordError
+from server.services.errors import (
+    AuthenticationError,
+    ConflictError,
+    NotFoundError,
+    PermissionDeniedError,
+)
+from server.storage.engine import make_engine, make_session_factory
+from server.storage.ticks import TickBatchError
+
+#: HTTP status of each error family; the first match in order wins.
+ERROR_STATUS: tuple[tuple[type[Exception], int], ...] = (
+    (AuthenticationError, 401),
+    (PermissionDeniedError, 403),
+    (NotFoundError, 404),
+    (UnknownNameError, 404),
+    (ConflictError, 409),
+    (ProtocolError, 422),
+    (SurveyAnswerError, 422),
+    (TickBatchError, 422),
+    (WeakPasswordError, 422),
+    (TeleopStudyError, 400),
+)
+
+
+def error_status(exc: Exception) -> int:
+    for family, code in ERROR_STATUS:
+        if isinstance(exc, family):
+            return code
+    return 500
+
+
+def create_app(settings: Settings | None = None, *, engine: Engine | None = None) -> FastAPI:
+    """Build the API app.
+
+    Args:
+        settings: Server settings; read from ``TELEOP_*`` environment variables when None.
+        engine: Database engine to use; built from ``settings`` when None (and then disposed of when
+            the app shuts down). The database must already be migrated (``teleop-study db upgrade``).
+    """
+    settings = settings or Settings()
+    owns_engine = engine is None
+    engine = engine or make_engine(settings.resolved_database_url, busy_timeout_ms=settings.sqlite_busy_timeout_ms)
+
+    @asynccontextmanager
+    async def lifespan(_app: FastAPI) -> AsyncIterator[None]:
+        # --- live sessions (server.web): the session manager runs while the app does ---
+        from server.web import web_lifespan
+
+        async with web_lifespan(_app):
+            yield
+        # --- end live sessions ---
+        if owns_engine:
+            engine.dispose()
+
+    app = FastAPI(
+        title="teleop-study",
+        version=__version__,
+        description="Experimenter and participant API of the teleoperation user-study platform.",
+        lifespan=lifespan,
+    )
+    app.state.settings = settings
+    app.state.engine = engine
+    app.state.session_factory = make_session_factory(engine)
+
+    @app.exception_handler(TeleopStudyError)
+    async def _known_error(_request: Request, exc: TeleopStudyError) -> JSONResponse:
+        headers = {"WWW-Authenticate": "Bearer"} if isinstance(exc, AuthenticationError) else None
+        return JSONResponse(status_code=error_status(exc), content={"detail": str(exc)}, headers=headers)
+
+    from server.api.routes import auth, health, participant, studies, users
+
+    for module in (health, auth, users, studies, participant):
+        app.include_router(module.router)
+    # --- participant pages and experimenter dashboard (server.web) ---
+    from server.web import include_web
+
+    include_web(app)
+    # --- end participant pages and experimenter dashboard ---
+    return app

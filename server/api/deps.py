@@ -1,0 +1,105 @@
+"""Dependencies of the API routes, as ``Annotated`` aliases.
+
+* ``SessionDep``: a database session for the request (closed afterwards; services commit).
+* ``SettingsDep``: the app's :class:`~server.core.config.Settings`.
+* ``CurrentUser``: the account of the ``Authorization: Bearer <token>`` header, or of the
+  ``teleop_session`` cookie that ``POST /api/auth/login`` also sets (HttpOnly, SameSite=Strict, for
+  the dashboard's pages); 401 without either.
+* ``AdminUser``, ``ExperimenterUser`` (admin or experimenter), ``ReaderUser`` (any role): 403 for
+  other roles.
+* ``ParticipantDep``: the participant whose link token is in the path; 404 for anything else, so a
+  token reaches only its own participant's routes.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterator
+from typing import Annotated
+
+from fastapi import Cookie, Depends, HTTPException, Path, Request, status
+from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
+from sqlalchemy.orm import Session
+
+from server.core.config import Settings
+from server.services import accounts
+from server.services.enrolment import participant_by_token
+from server.services.errors import AuthenticationError
+from server.storage.models import Participant, User
+
+
+def get_settings(request: Request) -> Settings:
+    return request.app.state.settings
+
+
+def get_db(request: Request) -> Iterator[Session]:
+    session = request.app.state.session_factory()
+    try:
+        yield session
+    finally:
+        session.close()
+
+
+SessionDep = Annotated[Session, Depends(get_db)]
+SettingsDep = Annotated[Settings, Depends(get_settings)]
+
+_bearer = HTTPBearer(auto_error=False, description="Login token from POST /api/auth/login")
+BearerDep = Annotated[HTTPAuthorizationCredentials | None, Depends(_bearer)]
+
+
+SESSION_COOKIE = "teleop_session"
+
+
+def login_token(
+    credentials: BearerDep, cookie: Annotated[str | None, Cookie(alias=SESSION_COOKIE, include_in_schema=False)] = None
+) -> str | None:
+    """The login token of the request: the bearer header first, else the session cookie."""
+    if credentials is not None:
+        return credentials.credentials
+    return cookie
+
+
+LoginTokenDep = Annotated[str | None, Depends(login_token)]
+
+
+def get_current_user(db: SessionDep, token: LoginTokenDep) -> User:
+    if token is None:
+        raise HTTPException(
+            status.HTTP_401_UNAUTHORIZED, "not authenticated: log in first", headers={"WWW-Authenticate": "Bearer"}
+        )
+    try:
+        return accounts.user_for_token(db, token)
+    except AuthenticationError as exc:
+        raise HTTPException(status.HTTP_401_UNAUTHORIZED, str(exc), headers={"WWW-Authenticate": "Bearer"}) from None
+
+
+CurrentUser = Annotated[User, Depends(get_current_user)]
+
+
+def require_roles(*roles: str) -> Callable[[User], User]:
+    """A dependency that admits only accounts whose role is one of ``roles``."""
+
+    def check(user: CurrentUser) -> User:
+        if user.role not in roles:
+            raise HTTPException(
+                status.HTTP_403_FORBIDDEN, f"role {user.role!r} may not do this; needs one of: {', '.join(roles)}"
+            )
+        return user
+
+    return check
+
+
+AdminUser = Annotated[User, Depends(require_roles("admin"))]
+ExperimenterUser = Annotated[User, Depends(require_roles("admin", "experimenter"))]
+ReaderUser = Annotated[User, Depends(require_roles("admin", "experimenter", "analyst"))]
+
+
+def get_participant(db: SessionDep, token: Annotated[str, Path(min_length=16, max_length=128)]) -> Participant:
+    return participant_by_token(db, token)
+
+
+ParticipantDep = Annotated[Participant, Depends(get_participant)]
+
+
+def actor_of(user: User) -> str:
+    """The audit log's actor name of an account."""
+    return f"user:{user.username}"

@@ -1,0 +1,36 @@
+"""Login, logout and the current account."""
+
+from __future__ import annotations
+
+from fastapi import APIRouter, Response, status
+
+from server.api.deps import SESSION_COOKIE, CurrentUser, LoginTokenDep, SessionDep, SettingsDep
+from server.api.schemas import LoginCreate, TokenPublic, UserPublic
+from server.services import accounts
+
+router = APIRouter(prefix="/api/auth", tags=["auth"])
+
+
+@router.post("/login", response_model=TokenPublic)
+def login(body: LoginCreate, db: SessionDep, settings: SettingsDep, response: Response) -> TokenPublic:
+    """Exchange a username and password for a bearer token (also set as an HttpOnly cookie)."""
+    user = accounts.authenticate(db, username=body.username, password=body.password)
+    token, row = accounts.issue_token(db, user, ttl_s=settings.auth_token_ttl_s)
+    response.set_cookie(
+        SESSION_COOKIE, token, max_age=int(settings.auth_token_ttl_s), httponly=True, samesite="strict",
+        secure=settings.base_url.startswith("https://"), path="/",
+    )
+    return TokenPublic(access_token=token, expires_at=row.expires_at, role=user.role)
+
+
+@router.post("/logout", status_code=status.HTTP_204_NO_CONTENT)
+def logout(user: CurrentUser, db: SessionDep, token: LoginTokenDep, response: Response) -> None:
+    """Revoke the token of this request and clear the session cookie."""
+    if token is not None:
+        accounts.revoke_token(db, token)
+    response.delete_cookie(SESSION_COOKIE, path="/")
+
+
+@router.get("/me", response_model=UserPublic)
+def me(user: CurrentUser) -> UserPublic:
+    return UserPublic.model_validate(user)

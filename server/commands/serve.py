@@ -1,0 +1,120 @@
+"""``teleop-study serve``: the study server with its embedded database.
+
+On start it migrates the database (default ``sqlite:///data/teleop-study.db``), creates the demo study
+from ``study_protocols/demo.yaml`` if no study of that name exists, and prints the server's address.
+In development mode (the default; ``TELEOP_ENVIRONMENT=production`` turns it off) it also prints a
+fresh one-time password for the ``admin`` account.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from dataclasses import dataclass
+
+from server.core.config import Settings
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser(
+        "serve",
+        help="run the study server",
+        description=(
+            "Run the study server: migrate the database, create the demo study if it is missing, "
+            "and serve the API (and the participant pages) over HTTP. Settings also come from "
+            "TELEOP_* environment variables (TELEOP_DATABASE_URL, TELEOP_PUBLIC_BASE_URL, "
+            "TELEOP_ENVIRONMENT, ...)."
+        ),
+    )
+    p.add_argument("--host", default=None, help="interface to bind (default 127.0.0.1)")
+    p.add_argument("--port", type=int, default=None, help="TCP port (default 8000)")
+    p.add_argument("--db", metavar="URL", default=None, help="database URL (default sqlite:///data/teleop-study.db)")
+    p.add_argument("--base-url", default=None, help="origin of participant links (default http://HOST:PORT)")
+    p.add_argument("--environment", choices=["development", "production"], default=None,
+                   help="development prints a one-time admin password (default development)")
+    p.add_argument("--no-demo", action="store_true", help="do not create the demo study")
+    p.add_argument("--log-level", default="warning", choices=["critical", "error", "warning", "info", "debug"],
+                   help="server log level (default warning)")
+    p.set_defaults(func=cmd_serve)
+
+
+@dataclass(frozen=True)
+class Prepared:
+    """What :func:`prepare` did.
+
+    Attributes:
+        revision: Schema revision of the database.
+        demo_study: Name of the demo study, if it exists.
+        demo_created: Whether this start created it.
+        admin_password: The development admin password (development mode only).
+    """
+
+    revision: str
+    demo_study: str | None
+    demo_created: bool
+    admin_password: str | None
+
+
+def prepare(settings: Settings, *, demo: bool = True) -> Prepared:
+    """Migrate the database, create the demo study if needed, and (in development) reset the
+    ``admin`` password. A broken demo protocol is reported on stderr and does not stop the server."""
+    from sqlalchemy import select
+
+    from server.errors import TeleopStudyError
+    from server.protocols import load_protocol
+    from server.services import accounts, studies
+    from server.storage import make_engine, make_session_factory, upgrade
+    from server.storage.models import Study
+
+    url = settings.resolved_database_url
+    revision = upgrade(url)
+    engine = make_engine(url, busy_timeout_ms=settings.sqlite_busy_timeout_ms)
+    demo_name, created, password = None, False, None
+    try:
+        with make_session_factory(engine)() as db:
+            if demo:
+                try:
+                    protocol, source = load_protocol(settings.demo_protocol, checkpoint_dir=settings.checkpoint_dir)
+                    demo_name = protocol.name
+                    if db.scalar(select(Study).where(Study.name == protocol.name)) is None:
+                        studies.create_study(db, protocol, source, actor="serve")
+                        created = True
+                except TeleopStudyError as exc:
+                    demo_name = None
+                    print(f"warning: demo study not created: {exc}", file=sys.stderr)
+            if settings.environment == "development":
+                password = accounts.ensure_development_admin(db)
+    finally:
+        engine.dispose()
+    return Prepared(revision=revision, demo_study=demo_name, demo_created=created, admin_password=password)
+
+
+def cmd_serve(args: argparse.Namespace) -> int:
+    import uvicorn
+
+    from server.api import create_app
+    from server.core.config import get_settings
+    from server.storage import normalize_url
+
+    settings = get_settings(
+        host=args.host, port=args.port, database_url=args.db, public_base_url=args.base_url,
+        environment=args.environment,
+    )
+    prepared = prepare(settings, demo=not args.no_demo)
+    shown_db = normalize_url(settings.resolved_database_url).render_as_string(hide_password=True)
+    lines = [
+        f"teleop-study serving at http://{settings.host}:{settings.port}",
+        f"  API documentation: {settings.base_url}/docs",
+        f"  database: {shown_db} (schema revision {prepared.revision})",
+    ]
+    if prepared.demo_study:
+        state = "created" if prepared.demo_created else "exists"
+        lines.append(f"  demo study: {prepared.demo_study} ({state}); enrol with: "
+                     f"teleop-study enroll {prepared.demo_study} --n 1 --db {settings.resolved_database_url}")
+    if prepared.admin_password:
+        lines.append(f"  development admin login: admin / {prepared.admin_password} (new at every start)")
+    else:
+        lines.append("  create an admin account with: teleop-study user create --role admin --username NAME")
+    print("\n".join(lines), flush=True)
+    uvicorn.run(create_app(settings), host=settings.host, port=settings.port, log_level=args.log_level)
+    return 0

@@ -1,0 +1,387 @@
+"""Study subcommands: ``protocol validate``, ``study create|list|show|enrolment``, ``enroll``,
+``export``, ``db upgrade`` and ``user create``.
+
+Every command that touches a database takes ``--db URL`` (default: ``TELEOP_DATABASE_URL``, else the
+embedded ``sqlite:///data/teleop-study.db``). ``postgresql://`` URLs are accepted as written.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from server.errors import ConfigError
+
+
+def _add_db(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--db",
+        metavar="URL",
+        default=None,
+        help="database URL, sqlite:///path or postgresql://user@host/db (default: TELEOP_DATABASE_URL, "
+        "else sqlite:///data/teleop-study.db)",
+    )
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    # protocol validate
+    protocol = subparsers.add_parser(
+        "protocol", help="work with protocol files", description="Validate study protocol files."
+    )
+    protocol_sub = protocol.add_subparsers(dest="protocol_command", metavar="ACTION", required=True)
+    p = protocol_sub.add_parser(
+        "validate",
+        help="check a protocol file",
+        description=(
+            "Validate a protocol YAML file: the schema (unknown keys, types, positive time limits), "
+            "and that every task, robot and action map is registered. Exit 0 when valid, 2 with the "
+            "problems otherwise. Checkpoint files are checked only with --check-files."
+        ),
+    )
+    p.add_argument("file", metavar="FILE", help="protocol YAML file")
+    p.add_argument("--check-files", action="store_true", help="also require every checkpoint file to exist")
+    p.add_argument("--checkpoint-dir", default=None, help="where relative checkpoints live (default models/checkpoints)")
+    p.add_argument("--json", action="store_true", help="print a JSON summary")
+    p.set_defaults(func=cmd_protocol_validate)
+
+    # study create / list / show / enrolment
+    study = subparsers.add_parser("study", help="create and manage studies", description="Create and manage studies.")
+    study_sub = study.add_subparsers(dest="study_command", metavar="ACTION", required=True)
+    p = study_sub.add_parser(
+        "create",
+        help="create a study from a protocol file",
+        description=(
+            "Validate a protocol file and create a study from it (protocol version 1). Checkpoints must "
+            "exist unless --no-check-files. Prints the new study's id."
+        ),
+    )
+    p.add_argument("file", metavar="FILE", help="protocol YAML file")
+    _add_db(p)
+    p.add_argument("--seed", type=int, default=None, help="counterbalancing seed (default: the protocol's, else random)")
+    p.add_argument("--name", default=None, help="study name (default: the protocol's name)")
+    p.add_argument("--no-check-files", action="store_true", help="do not require checkpoint files to exist")
+    p.add_argument("--checkpoint-dir", default=None, help="where relative checkpoints live (default models/checkpoints)")
+    p.add_argument("--json", action="store_true", help='print {"study_id": ...} as JSON')
+    p.set_defaults(func=cmd_study_create)
+
+    p = study_sub.add_parser("list", help="list studies", description="List the studies in a database.")
+    _add_db(p)
+    p.add_argument("--json", action="store_true", help="print JSON")
+    p.set_defaults(func=cmd_study_list)
+
+    p = study_sub.add_parser(
+        "show",
+        help="show a study, its cohorts and its blinding key",
+        description="Show a study's enrolment state, cohort counts and the label-to-map key.",
+    )
+    p.add_argument("study", metavar="STUDY", help="study id or name")
+    _add_db(p)
+    p.add_argument("--json", action="store_true", help="print JSON")
+    p.set_defaults(func=cmd_study_show)
+
+    p = study_sub.add_parser(
+        "enrolment",
+        help="open, pause or close enrolment",
+        description="Open, pause or close a study's enrolment. Closing is final.",
+    )
+    p.add_argument("study", metavar="STUDY", help="study id or name")
+    p.add_argument("state", choices=["open", "paused", "closed"], help="new enrolment state")
+    _add_db(p)
+    p.set_defaults(func=cmd_study_enrolment)
+
+    # enroll
+    p = subparsers.add_parser(
+        "enroll",
+        help="enrol participants and print their links",
+        description=(
+            "Enrol N participants in a study: each is allocated to a cohort (least completed first) "
+            "and to the next counterbalancing sequence of that cohort, and gets a private link. "
+            "Links are shown only now."
+        ),
+    )
+    p.add_argument("study", metavar="STUDY", help="study id or name")
+    p.add_argument("--n", type=int, required=True, help="number of participants (1-1000)")
+    _add_db(p)
+    p.add_argument("--site", default=None, help="enrol at this site (only its cohorts are eligible)")
+    p.add_argument("--base-url", default=None, help="origin of the links (default TELEOP_PUBLIC_BASE_URL or the server address)")
+    p.add_argument("--json", action="store_true", help="print a JSON list of {participant, link, cohort, sequence}")
+    p.set_defaults(func=cmd_enroll)
+
+    # export
+    p = subparsers.add_parser(
+        "export",
+        help="write a study's de-identified export",
+        description=(
+            "Write trials.csv, surveys.csv, ticks.parquet, events.csv, conditions.csv, the protocol "
+            "versions, a README describing every column and manifest.json to DIR. Participants appear "
+            "under pseudonymous codes only. The export is recorded in the audit log."
+        ),
+    )
+    p.add_argument("study", metavar="STUDY", help="study id or name")
+    _add_db(p)
+    p.add_argument("--out", required=True, metavar="DIR", help="output directory (created)")
+    p.add_argument("--json", action="store_true", help="print a JSON summary")
+    p.set_defaults(func=cmd_export)
+
+    # db upgrade
+    db = subparsers.add_parser("db", help="database maintenance", description="Database maintenance.")
+    db_sub = db.add_subparsers(dest="db_command", metavar="ACTION", required=True)
+    p = db_sub.add_parser(
+        "upgrade",
+        help="migrate a database to the newest schema",
+        description="Create or migrate the database schema to the newest revision (Alembic head).",
+    )
+    _add_db(p)
+    p.set_defaults(func=cmd_db_upgrade)
+
+    # user create
+    user = subparsers.add_parser("user", help="manage accounts", description="Manage experimenter accounts.")
+    user_sub = user.add_subparsers(dest="user_command", metavar="ACTION", required=True)
+    p = user_sub.add_parser(
+        "create",
+        help="create an account",
+        description=(
+            "Create an account with role admin, experimenter or analyst. Without --password (or "
+            "--password-stdin) a random password is generated and printed once."
+        ),
+    )
+    _add_db(p)
+    p.add_argument("--username", required=True, help="3-64 letters, digits or . _ @ -")
+    p.add_argument("--role", required=True, choices=["admin", "experimenter", "analyst"], help="the account's role")
+    group = p.add_mutually_exclusive_group()
+    group.add_argument("--password", default=None, help="the password (at least 10 characters)")
+    group.add_argument("--password-stdin", action="store_true", help="read the password from standard input")
+    p.set_defaults(func=cmd_user_create)
+
+
+# --- helpers ------------------------------------------------------------------------------------
+
+
+def _settings(args: argparse.Namespace):
+    from server.core.config import get_settings
+
+    return get_settings(
+        database_url=getattr(args, "db", None),
+        checkpoint_dir=getattr(args, "checkpoint_dir", None),
+        public_base_url=getattr(args, "base_url", None),
+    )
+
+
+class _Database:
+    """Engine and session of a migrated database; refuses one that is not at the newest revision."""
+
+    def __init__(self, url: str) -> None:
+        from server.storage import current_revision, head_revision, make_engine, make_session_factory
+
+        self.engine = make_engine(url)
+        revision = current_revision(self.engine)
+        if revision != head_revision():
+            self.engine.dispose()
+            shown = url if "@" not in url else self.engine.url.render_as_string(hide_password=True)
+            raise ConfigError(
+                f"database {shown!r} is at schema revision {revision or '(none)'}, not {head_revision()}; "
+                f"run: teleop-study db upgrade --db {shown}"
+            )
+        self.session = make_session_factory(self.engine)()
+
+    def __enter__(self):
+        return self.session
+
+    def __exit__(self, *exc: object) -> None:
+        self.session.close()
+        self.engine.dispose()
+
+
+def _print_json(payload: object) -> None:
+    print(json.dumps(payload, indent=None))
+
+
+# --- commands -----------------------------------------------------------------------------------
+
+
+def cmd_protocol_validate(args: argparse.Namespace) -> int:
+    from server.protocols import cohort_sequence_count, load_protocol
+
+    checkpoint_dir = None
+    if args.check_files:
+        checkpoint_dir = Path(args.checkpoint_dir) if args.checkpoint_dir else _settings(args).checkpoint_dir
+    protocol, _ = load_protocol(args.file, checkpoint_dir=checkpoint_dir)
+    seed = protocol.seed if protocol.seed is not None else 0
+    cohorts = [
+        {
+            "name": d.name,
+            "site": d.site,
+            "blocks": [b.id for b in d.blocks],
+            "conditions": sum(len(b.conditions) for b in d.blocks),
+            "sequences": cohort_sequence_count(protocol, d.name, seed),
+        }
+        for d in protocol.designs()
+    ]
+    summary = {"file": args.file, "valid": True, "name": protocol.name, "cohorts": cohorts,
+               "checkpoints_checked": checkpoint_dir is not None}
+    if args.json:
+        _print_json(summary)
+    else:
+        print(f"ok: {args.file} is a valid protocol {protocol.name!r}")
+        for c in cohorts:
+            site = f" at site {c['site']}" if c["site"] else ""
+            print(f"  cohort {c['name']}{site}: blocks {', '.join(c['blocks'])}; "
+                  f"{c['conditions']} conditions; {c['sequences']} counterbalancing sequences")
+        if checkpoint_dir is None:
+            print("  (checkpoint files not checked; add --check-files)")
+    return 0
+
+
+def cmd_study_create(args: argparse.Namespace) -> int:
+    from server.protocols import load_protocol
+    from server.services import audit, studies
+
+    settings = _settings(args)
+    checkpoint_dir = None if args.no_check_files else settings.checkpoint_dir
+    protocol, source = load_protocol(args.file, checkpoint_dir=checkpoint_dir)
+    with _Database(settings.resolved_database_url) as db:
+        study = studies.create_study(db, protocol, source, actor=audit.cli_actor(), seed=args.seed, name=args.name)
+        payload = {"study_id": study.id, "name": study.name, "seed": study.seed, "protocol_version": 1}
+    if args.json:
+        _print_json(payload)
+    else:
+        print(f"created study {payload['study_id']} {payload['name']!r} (seed {payload['seed']}, protocol version 1)")
+    return 0
+
+
+def cmd_study_list(args: argparse.Namespace) -> int:
+    from server.services import studies
+
+    with _Database(_settings(args).resolved_database_url) as db:
+        rows = [
+            {"study_id": s.id, "name": s.name, "title": s.title, "enrolment": s.enrolment,
+             "participants": studies.participant_count(db, s), "protocol_version": studies.latest_version(db, s).version}
+            for s in studies.list_studies(db)
+        ]
+    if args.json:
+        _print_json(rows)
+    else:
+        if not rows:
+            print("no studies")
+        for r in rows:
+            print(f"{r['study_id']:>4}  {r['name']:<28} {r['enrolment']:<7} {r['participants']:>4} participants  "
+                  f"v{r['protocol_version']}  {r['title']}")
+    return 0
+
+
+def cmd_study_show(args: argparse.Namespace) -> int:
+    from sqlalchemy import select
+
+    from server.protocols import cohort_sequence_count
+    from server.services import studies
+    from server.storage.models import Participant
+
+    with _Database(_settings(args).resolved_database_url) as db:
+        study = studies.get_study(db, args.study)
+        version = studies.latest_version(db, study)
+        protocol = studies.version_protocol(version)
+        participants = list(db.scalars(select(Participant).where(Participant.study_id == study.id)))
+        cohorts = []
+        for d in protocol.designs():
+            members = [p for p in participants if p.cohort == d.name]
+            cohorts.append({
+                "name": d.name, "site": d.site, "target_n": d.target_n, "allocated": len(members),
+                "completed": sum(p.status == "completed" for p in members),
+                "sequences": cohort_sequence_count(protocol, d.name, study.seed),
+            })
+        payload = {
+            "study_id": study.id, "name": study.name, "title": study.title, "seed": study.seed,
+            "enrolment": study.enrolment, "protocol_version": version.version, "cohorts": cohorts,
+            "blinding_key": [vars(e) for e in studies.blinding_key(protocol)],
+        }
+    if args.json:
+        _print_json(payload)
+        return 0
+    print(f"study {payload['study_id']} {payload['name']!r}: {payload['title']}")
+    print(f"  enrolment {payload['enrolment']}, seed {payload['seed']}, protocol version {payload['protocol_version']}")
+    for c in cohorts:
+        target = f"/{c['target_n']}" if c["target_n"] else ""
+        site = f" (site {c['site']})" if c["site"] else ""
+        print(f"  cohort {c['name']}{site}: {c['completed']} completed{target}, {c['allocated']} allocated, "
+              f"{c['sequences']} sequences")
+    print("  blinding key (label -> condition):")
+    for e in payload["blinding_key"]:
+        print(f"    {e['cohort']}/{e['block']}: {e['label']} = {e['condition']} (map {e['map']})")
+    return 0
+
+
+def cmd_study_enrolment(args: argparse.Namespace) -> int:
+    from server.services import audit, studies
+
+    with _Database(_settings(args).resolved_database_url) as db:
+        study = studies.set_enrolment(db, studies.get_study(db, args.study), args.state, actor=audit.cli_actor())
+        print(f"study {study.name!r}: enrolment {study.enrolment}")
+    return 0
+
+
+def cmd_enroll(args: argparse.Namespace) -> int:
+    from server.services import audit, enrolment, studies
+
+    settings = _settings(args)
+    with _Database(settings.resolved_database_url) as db:
+        study = studies.get_study(db, args.study)
+        created = enrolment.enroll(db, study, args.n, actor=audit.cli_actor(), base_url=settings.base_url, site=args.site)
+    rows = [{"participant": e.participant, "link": e.link, "cohort": e.cohort, "sequence": e.sequence} for e in created]
+    if args.json:
+        _print_json(rows)
+    else:
+        for r in rows:
+            print(f"{r['participant']}  cohort {r['cohort']:<24} sequence {r['sequence']:>3}  {r['link']}")
+    return 0
+
+
+def cmd_export(args: argparse.Namespace) -> int:
+    from server.services import audit, studies
+    from server.services.export import export_study
+
+    with _Database(_settings(args).resolved_database_url) as db:
+        study = studies.get_study(db, args.study)
+        summary = export_study(db, study, args.out, actor=audit.cli_actor())
+    payload = {
+        "out": str(summary.out_dir), "participants": summary.participants, "trials": summary.trials,
+        "survey_items": summary.survey_items, "ticks": summary.ticks,
+        "withdrawn_excluded": summary.withdrawn_excluded, "files": sorted(summary.files) + ["manifest.json"],
+    }
+    if args.json:
+        _print_json(payload)
+    else:
+        print(f"exported study {study.name!r} to {payload['out']}: {payload['participants']} participants, "
+              f"{payload['trials']} trials, {payload['survey_items']} survey items, {payload['ticks']} ticks")
+        print(f"  files: {', '.join(payload['files'])}")
+    return 0
+
+
+def cmd_db_upgrade(args: argparse.Namespace) -> int:
+    from server.storage import head_revision, normalize_url, upgrade
+
+    url = _settings(args).resolved_database_url
+    revision = upgrade(url)
+    shown = normalize_url(url).render_as_string(hide_password=True)
+    print(f"database {shown} is at revision {revision}" + (" (head)" if revision == head_revision() else ""))
+    return 0
+
+
+def cmd_user_create(args: argparse.Namespace) -> int:
+    from server.security import new_password
+    from server.services import accounts, audit
+
+    generated = False
+    if args.password_stdin:
+        password = sys.stdin.readline().rstrip("\r\n")
+    elif args.password is not None:
+        password = args.password
+    else:
+        password, generated = new_password(), True
+    with _Database(_settings(args).resolved_database_url) as db:
+        user = accounts.create_user(db, username=args.username, role=args.role, password=password, actor=audit.cli_actor())
+        print(f"created {user.role} account {user.username!r}")
+    if generated:
+        print(f"password (shown once): {password}")
+    return 0

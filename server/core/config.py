@@ -1,0 +1,83 @@
+"""The one settings class of the server, read from ``TELEOP_*`` environment variables.
+
+Every value can also be passed to :class:`Settings` directly (the CLI does so for ``--db`` and friends),
+which is how tests build an app against their own database. Nothing here is read at import time:
+call :func:`get_settings` or construct :class:`Settings`.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Literal
+
+from pydantic import Field, field_validator
+from pydantic_settings import BaseSettings, SettingsConfigDict
+
+#: The repository (or installed source tree) root; the demo protocol and data dir default under it.
+PROJECT_ROOT = Path(__file__).resolve().parents[2]
+DEFAULT_DATA_DIR = Path("data")
+DEFAULT_DB_FILE = "teleop-study.db"
+
+
+class Settings(BaseSettings):
+    """Server settings. Environment variables are the field names upper-cased with prefix ``TELEOP_``
+    (``TELEOP_DATABASE_URL``, ``TELEOP_ENVIRONMENT``, ...).
+
+    Attributes:
+        environment: ``development`` prints a one-time admin password at start; ``production`` never
+            creates accounts on its own.
+        database_url: SQLAlchemy URL. ``sqlite:///path`` (the embedded default) or
+            ``postgresql://user@host/db`` (mapped to the psycopg 3 driver). None means
+            ``sqlite:///<data_dir>/teleop-study.db``.
+        data_dir: Where the embedded database and other run-time files live.
+        host: Interface the HTTP server binds to.
+        port: TCP port of the HTTP server.
+        public_base_url: Origin that participant links start with (``https://study.example.org``);
+            None means ``http://<host>:<port>``.
+        checkpoint_dir: Directory that relative ``checkpoint:`` paths of protocols resolve against.
+        demo_protocol: Protocol that ``serve`` creates as a study when no study of its name exists.
+        auth_token_ttl_s: Lifetime of an experimenter login token, in [s].
+        sqlite_busy_timeout_ms: How long an SQLite writer waits for the lock, in [ms].
+    """
+
+    model_config = SettingsConfigDict(env_prefix="TELEOP_", extra="forbid")
+
+    environment: Literal["development", "production"] = "development"
+    database_url: str | None = None
+    data_dir: Path = DEFAULT_DATA_DIR
+    host: str = "127.0.0.1"
+    port: int = Field(default=8000, ge=1, le=65535)
+    public_base_url: str | None = None
+    checkpoint_dir: Path = Path("models/checkpoints")
+    demo_protocol: Path = PROJECT_ROOT / "study_protocols" / "demo.yaml"
+    auth_token_ttl_s: float = Field(default=12 * 3600.0, gt=0, allow_inf_nan=False)
+    sqlite_busy_timeout_ms: int = Field(default=10_000, ge=0)
+
+    @field_validator("public_base_url")
+    @classmethod
+    def _strip_slash(cls, value: str | None) -> str | None:
+        if value is None:
+            return None
+        if not value.startswith(("http://", "https://")):
+            raise ValueError(f"public_base_url must start with http:// or https://, got {value!r}")
+        return value.rstrip("/")
+
+    @property
+    def resolved_database_url(self) -> str:
+        """The database URL, defaulting to the embedded SQLite file under :attr:`data_dir`."""
+        if self.database_url:
+            return self.database_url
+        return f"sqlite:///{(self.data_dir / DEFAULT_DB_FILE).as_posix()}"
+
+    @property
+    def base_url(self) -> str:
+        """Origin of participant links, without a trailing slash."""
+        if self.public_base_url:
+            return self.public_base_url
+        host = "127.0.0.1" if self.host in ("0.0.0.0", "::") else self.host
+        return f"http://{host}:{self.port}"
+
+
+def get_settings(**overrides: object) -> Settings:
+    """Settings from the environment, with explicit ``overrides`` (None values are ignored)."""
+    return Settings(**{key: value for key, value in overrides.items() if value is not None})

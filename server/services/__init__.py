@@ -1,0 +1,1 @@
+"""Use cases on top of the storage layer; every mutating call commits before it returns."""

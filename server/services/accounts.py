@@ -1,0 +1,129 @@
+"""Accounts with roles, and login tokens.
+
+Roles: ``admin`` (everything, including accounts), ``experimenter`` (create and change studies,
+enrol, export), ``analyst`` (read studies and progress, export). The first admin comes from
+``teleop-study user create --role admin`` (or, in development mode, from ``serve``).
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+import re
+from typing import Literal
+
+from sqlalchemy import select
+from sqlalchemy.orm import Session
+
+from server.security import (
+    dummy_verify,
+    hash_password,
+    new_login_token,
+    new_password,
+    token_digest,
+    verify_password,
+)
+from server.services import audit
+from server.services._tx import committing
+from server.services.errors import AuthenticationError, ConflictError, NotFoundError
+from server.storage.models import AuthToken, User, utcnow
+
+Role = Literal["admin", "experimenter", "analyst"]
+USERNAME_PATTERN = re.compile(r"^[A-Za-z0-9_.@-]{3,64}$")
+
+
+def create_user(db: Session, *, username: str, role: Role, password: str, actor: str) -> User:
+    """Create an account; a taken username or a weak password is refused."""
+    if not USERNAME_PATTERN.match(username):
+        raise ConflictError(
+            f"invalid username {username!r}: use 3-64 letters, digits or . _ @ -"
+        )
+    if role not in ("admin", "experimenter", "analyst"):
+        raise ConflictError(f"unknown role {role!r}; roles: admin, experimenter, analyst")
+    password_hash = hash_password(password)
+    with committing(db):
+        if db.scalar(select(User).where(User.username == username)) is not None:
+            raise ConflictError(f"user {username!r} already exists")
+        user = User(username=username, role=role, password_hash=password_hash, is_active=True)
+        db.add(user)
+        db.flush()
+        audit.record(db, actor=actor, action="user.create", username=username, role=role)
+    return user
+
+
+def set_password(db: Session, *, username: str, password: str, actor: str) -> User:
+    """Replace an account's password and revoke its login tokens."""
+    password_hash = hash_password(password)
+    with committing(db):
+        user = db.scalar(select(User).where(User.username == username))
+        if user is None:
+            raise NotFoundError(f"no user {username!r}")
+        user.password_hash = password_hash
+        for token in db.scalars(select(AuthToken).where(AuthToken.user_id == user.id, AuthToken.revoked_at.is_(None))):
+            token.revoked_at = utcnow()
+        audit.record(db, actor=actor, action="user.password", username=username)
+    return user
+
+
+def ensure_development_admin(db: Session, *, username: str = "admin") -> str:
+    """Create the account ``username`` (role admin) or give it a new random password; returns it.
+
+    Only for development mode: ``serve`` prints the password once at start.
+    """
+    password = new_password()
+    if db.scalar(select(User).where(User.username == username)) is None:
+        create_user(db, username=username, role="admin", password=password, actor="serve:development")
+    else:
+        set_password(db, username=username, password=password, actor="serve:development")
+    return password
+
+
+def authenticate(db: Session, *, username: str, password: str) -> User:
+    """The active account with these credentials; otherwise :class:`AuthenticationError`."""
+    user = db.scalar(select(User).where(User.username == username))
+    if user is None:
+        dummy_verify(password)
+        raise AuthenticationError("wrong username or password")
+    if not verify_password(password, user.password_hash) or not user.is_active:
+        raise AuthenticationError("wrong username or password")
+    return user
+
+
+def issue_token(db: Session, user: User, *, ttl_s: float) -> tuple[str, AuthToken]:
+    """A new login token for ``user``, valid for ``ttl_s`` seconds; only its hash is stored."""
+    token = new_login_token()
+    with committing(db):
+        row = AuthToken(
+            user_id=user.id,
+            token_hash=token_digest(token),
+            expires_at=utcnow() + dt.timedelta(seconds=ttl_s),
+        )
+        db.add(row)
+    return token, row
+
+
+def user_for_token(db: Session, token: str) -> User:
+    """The account a login token belongs to; unknown, revoked or expired tokens are refused."""
+    row = db.scalar(select(AuthToken).where(AuthToken.token_hash == token_digest(token)))
+    if row is None or row.revoked_at is not None or _aware(row.expires_at) <= utcnow():
+        raise AuthenticationError("invalid or expired token; log in again")
+    user = db.get(User, row.user_id)
+    if user is None or not user.is_active:
+        raise AuthenticationError("invalid or expired token; log in again")
+    return user
+
+
+def revoke_token(db: Session, token: str) -> None:
+    """Log out: the token stops working."""
+    with committing(db):
+        row = db.scalar(select(AuthToken).where(AuthToken.token_hash == token_digest(token)))
+        if row is not None and row.revoked_at is None:
+            row.revoked_at = utcnow()
+
+
+def list_users(db: Session) -> list[User]:
+    return list(db.scalars(select(User).order_by(User.username)))
+
+
+def _aware(moment: dt.datetime) -> dt.datetime:
+    """SQLite returns naive datetimes; they are UTC."""
+    return moment if moment.tzinfo is not None else moment.replace(tzinfo=dt.timezone.utc)

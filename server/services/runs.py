@@ -1,0 +1,436 @@
+"""A participant's run through their plan: sessions, steps, trials, events, tick logs and surveys.
+
+Every function commits before it returns, so whatever it acknowledges survives a crash of the
+server (``kill -9``) and, with SQLite's ``synchronous=FULL``, of the machine. Every submission is
+idempotent: trials, surveys and step completions carry a client-chosen idempotency key, events and
+tick batches a per-trial sequence number; repeating a request returns the stored row and adds
+nothing.
+
+Order is enforced: a step can be started or completed only when it is the participant's next
+unfinished step. A finished trial cannot be redone. A trial still ``running`` when the participant
+opens a new session (a crash, a closed tab) is marked ``interrupted``: it stays in the database,
+flagged, and the step is repeated as a new attempt.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from sqlalchemy import func, select
+from sqlalchemy.orm import Session
+
+from server.protocols import ParticipantPlan, Step, get_instrument
+from server.services._tx import committing
+from server.services.enrolment import plan_of
+from server.services.errors import ConflictError, NotFoundError, StepOrderError
+from server.storage.models import (
+    END_REASONS,
+    EVENT_KINDS,
+    Block,
+    Event,
+    Participant,
+    ParticipantSession,
+    StepCompletion,
+    SurveyResponse,
+    SurveySubmission,
+    TickBatch,
+    Trial,
+    utcnow,
+)
+from server.storage.ticks import ENCODING, encode_batch
+
+IDEMPOTENCY_KEY = re.compile(r"^[A-Za-z0-9_.:-]{8,56}$")
+MAX_EVENTS_PER_CALL = 1000
+
+
+@dataclass(frozen=True)
+class Progress:
+    """Where a participant is.
+
+    Attributes:
+        done: Keys of the finished steps, in plan order.
+        total: Number of steps in the plan.
+        next_step: The first unfinished step, or None when everything is done.
+        running_trial: The trial attempt in progress, if any.
+    """
+
+    done: list[str]
+    total: int
+    next_step: Step | None
+    running_trial: Trial | None
+
+    @property
+    def completed(self) -> bool:
+        return self.next_step is None
+
+
+@dataclass(frozen=True)
+class EventRecord:
+    """One event of a trial, as the control loop reports it.
+
+    Attributes:
+        seq: 0-based sequence number within the trial (the idempotency key of the event).
+        t: Trial time in [s].
+        kind: One of ``trial_start``, ``trial_end``, ``mode_switch``, ``reset_voluntary``,
+            ``reset_involuntary``, ``subtask``.
+        detail: The new mode, the end reason, the reset reason or the subtask name.
+    """
+
+    seq: int
+    t: float
+    kind: str
+    detail: str | None = None
+
+
+def _check_key(key: str) -> str:
+    if not isinstance(key, str) or not IDEMPOTENCY_KEY.match(key):
+        raise ConflictError("idempotency keys are 8-56 characters of letters, digits and _ . : -")
+    return key
+
+
+def _lock_participant(db: Session, participant_id: int) -> Participant:
+    participant = db.execute(
+        select(Participant).where(Participant.id == participant_id).with_for_update().execution_options(populate_existing=True)
+    ).scalar_one_or_none()
+    if participant is None:
+        raise NotFoundError(f"no participant with id {participant_id}")
+    if participant.status == "withdrawn":
+        raise ConflictError(f"participant {participant.code} has withdrawn")
+    return participant
+
+
+def _done_keys(db: Session, participant_id: int) -> set[str]:
+    return set(db.scalars(select(StepCompletion.step_key).where(StepCompletion.participant_id == participant_id)))
+
+
+def _next_step(plan: ParticipantPlan, done: set[str]) -> Step | None:
+    for step in plan.steps:
+        if step.key not in done:
+            return step
+    return None
+
+
+def progress(db: Session, participant: Participant) -> Progress:
+    """The participant's finished steps, next step and running trial."""
+    plan = plan_of(participant)
+    done = _done_keys(db, participant.id)
+    running = db.scalar(
+        select(Trial).where(Trial.participant_id == participant.id, Trial.status == "running").order_by(Trial.id.desc()).limit(1)
+    )
+    return Progress(
+        done=[s.key for s in plan.steps if s.key in done],
+        total=len(plan.steps),
+        next_step=_next_step(plan, done),
+        running_trial=running,
+    )
+
+
+def _require_next(plan: ParticipantPlan, done: set[str], step_key: str) -> Step:
+    step = plan.step(step_key) if step_key in {s.key for s in plan.steps} else None
+    if step is None:
+        raise NotFoundError(f"no step {step_key!r} in this participant's plan")
+    if step_key in done:
+        raise StepOrderError(f"step {step_key!r} is already finished")
+    expected = _next_step(plan, done)
+    if expected is None or expected.key != step_key:
+        raise StepOrderError(f"step {step_key!r} is not next; the next step is {expected.key if expected else None!r}")
+    return step
+
+
+def _finish_step(db: Session, participant: Participant, plan: ParticipantPlan, step_key: str, idempotency_key: str) -> None:
+    db.add(StepCompletion(participant_id=participant.id, step_key=step_key, idempotency_key=idempotency_key))
+    db.flush()
+    now = utcnow()
+    if participant.started_at is None:
+        participant.started_at = now
+    if participant.status == "enrolled":
+        participant.status = "active"
+    done = _done_keys(db, participant.id)
+    if _next_step(plan, done) is None:
+        participant.status = "completed"
+        participant.completed_at = now
+    participant.last_seen_at = now
+
+
+def complete_step(db: Session, participant: Participant, step_key: str, *, idempotency_key: str) -> StepCompletion:
+    """Finish a page step (``consent``, ``instructions``). Trials and surveys finish through
+    :func:`end_trial` and :func:`submit_survey`."""
+    stored_key = f"page:{_check_key(idempotency_key)}"
+    with committing(db):
+        participant = _lock_participant(db, participant.id)
+        existing = db.scalar(select(StepCompletion).where(StepCompletion.idempotency_key == stored_key))
+        if existing is not None:
+            if existing.participant_id != participant.id or existing.step_key != step_key:
+                raise ConflictError("idempotency key already used for another request")
+            return existing
+        plan = plan_of(participant)
+        step = _require_next(plan, _done_keys(db, participant.id), step_key)
+        if step.kind not in ("consent", "instructions"):
+            raise StepOrderError(f"step {step_key!r} is a {step.kind}; it finishes by its own request")
+        _finish_step(db, participant, plan, step_key, stored_key)
+        completion = db.scalar(select(StepCompletion).where(StepCompletion.idempotency_key == stored_key))
+    return completion
+
+
+def open_session(db: Session, participant: Participant) -> ParticipantSession:
+    """Start a participant's visit. Earlier open sessions end (``superseded``) and any trial still
+    running is marked ``interrupted``, so its step will be repeated."""
+    with committing(db):
+        participant = _lock_participant(db, participant.id)
+        now = utcnow()
+        for old in db.scalars(
+            select(ParticipantSession).where(
+                ParticipantSession.participant_id == participant.id, ParticipantSession.ended_at.is_(None)
+            )
+        ):
+            old.ended_at = now
+            old.end_reason = "superseded"
+        for trial in db.scalars(select(Trial).where(Trial.participant_id == participant.id, Trial.status == "running")):
+            trial.status = "interrupted"
+            trial.ended_at = now
+        session = ParticipantSession(participant_id=participant.id)
+        db.add(session)
+        participant.last_seen_at = now
+        db.flush()
+    return session
+
+
+def close_session(db: Session, session_id: int, *, reason: str = "closed") -> None:
+    """End a visit (the browser disconnected). Running trials stay running until the next session
+    or an explicit :func:`interrupt_trial`."""
+    with committing(db):
+        session = db.get(ParticipantSession, session_id)
+        if session is None:
+            raise NotFoundError(f"no session {session_id}")
+        if session.ended_at is None:
+            session.ended_at = utcnow()
+            session.end_reason = reason[:32]
+
+
+def begin_trial(
+    db: Session,
+    participant: Participant,
+    step_key: str,
+    *,
+    idempotency_key: str,
+    session_id: int | None = None,
+    n_modes: int | None = None,
+    control_rate_hz: float = 100.0,
+) -> Trial:
+    """Start an attempt at the participant's next step, which must be a trial.
+
+    Args:
+        step_key: The step (from the plan).
+        idempotency_key: Repeating a call with the same key returns the same trial.
+        session_id: The visit the trial runs in.
+        n_modes: Modes the map offers (for per-mode times); defaults to the step's declared count.
+        control_rate_hz: The loop's tick rate in [Hz].
+    """
+    _check_key(idempotency_key)
+    if not (math.isfinite(control_rate_hz) and control_rate_hz > 0):
+        raise ConflictError(f"control_rate_hz must be positive and finite, got {control_rate_hz!r}")
+    with committing(db):
+        participant = _lock_participant(db, participant.id)
+        existing = db.scalar(select(Trial).where(Trial.idempotency_key == idempotency_key))
+        if existing is not None:
+            if existing.participant_id != participant.id or existing.step_key != step_key:
+                raise ConflictError("idempotency key already used for another request")
+            return existing
+        plan = plan_of(participant)
+        step = _require_next(plan, _done_keys(db, participant.id), step_key)
+        if step.kind != "trial":
+            raise StepOrderError(f"step {step_key!r} is a {step.kind}, not a trial")
+        now = utcnow()
+        for running in db.scalars(select(Trial).where(Trial.participant_id == participant.id, Trial.status == "running")):
+            running.status = "interrupted"
+            running.ended_at = now
+        attempt = (
+            db.scalar(select(func.max(Trial.attempt)).where(Trial.participant_id == participant.id, Trial.step_key == step_key))
+            or 0
+        ) + 1
+        block = db.scalar(select(Block).where(Block.participant_id == participant.id, Block.position == step.block_position))
+        if block is None:  # pragma: no cover - enrolment writes every block of the plan
+            raise NotFoundError(f"participant {participant.code} has no block {step.block_position}")
+        trial = Trial(
+            participant_id=participant.id, block_id=block.id, session_id=session_id, step_key=step_key,
+            attempt=attempt, idempotency_key=idempotency_key, task=step.task, robot=step.robot,
+            condition=step.condition, map=step.map, label=step.label, phase=step.phase,
+            trial_number=step.trial_number, time_limit_s=step.time_limit_s,
+            n_modes=n_modes if n_modes is not None else step.n_modes, control_rate_hz=control_rate_hz,
+            status="running",
+        )
+        db.add(trial)
+        participant.last_seen_at = now
+        db.flush()
+    return trial
+
+
+def _lock_trial(db: Session, trial_id: int) -> Trial:
+    trial = db.execute(select(Trial).where(Trial.id == trial_id).with_for_update().execution_options(populate_existing=True)).scalar_one_or_none()
+    if trial is None:
+        raise NotFoundError(f"no trial {trial_id}")
+    return trial
+
+
+def _insert_events(db: Session, trial: Trial, events: Sequence[EventRecord]) -> int:
+    if len(events) > MAX_EVENTS_PER_CALL:
+        raise ConflictError(f"at most {MAX_EVENTS_PER_CALL} events per call, got {len(events)}")
+    for event in events:
+        if event.kind not in EVENT_KINDS:
+            raise ConflictError(f"unknown event kind {event.kind!r}; kinds: {', '.join(EVENT_KINDS)}")
+        if not (isinstance(event.seq, int) and event.seq >= 0):
+            raise ConflictError(f"event seq must be a non-negative integer, got {event.seq!r}")
+        if not math.isfinite(event.t):
+            raise ConflictError(f"event time must be finite, got {event.t!r}")
+        if event.detail is not None and len(event.detail) > 200:
+            raise ConflictError("event detail is at most 200 characters")
+    seqs = [event.seq for event in events]
+    existing = set(db.scalars(select(Event.seq).where(Event.trial_id == trial.id, Event.seq.in_(seqs)))) if seqs else set()
+    added = 0
+    for event in events:
+        if event.seq in existing:
+            continue
+        db.add(Event(trial_id=trial.id, seq=event.seq, t=float(event.t), kind=event.kind, detail=event.detail))
+        existing.add(event.seq)
+        added += 1
+    return added
+
+
+def record_events(db: Session, trial: Trial, events: Sequence[EventRecord]) -> int:
+    """Store events of a running trial; already stored sequence numbers are skipped. Returns the
+    number of new rows."""
+    with committing(db):
+        trial = _lock_trial(db, trial.id)
+        if trial.status != "running":
+            raise ConflictError(f"trial {trial.id} is {trial.status}; events go to running trials")
+        added = _insert_events(db, trial, events)
+    return added
+
+
+def append_ticks(db: Session, trial: Trial, seq: int, columns: Mapping[str, np.ndarray]) -> bool:
+    """Store one batch of tick records (see :mod:`server.storage.ticks`). Returns False when batch
+    ``seq`` was already stored (a retry)."""
+    if not (isinstance(seq, int) and seq >= 0):
+        raise ConflictError(f"tick batch seq must be a non-negative integer, got {seq!r}")
+    blob, names, n = encode_batch(columns)
+    t = np.asarray(columns["t"], dtype=float)
+    with committing(db):
+        trial = _lock_trial(db, trial.id)
+        if trial.status == "interrupted":
+            raise ConflictError(f"trial {trial.id} was interrupted; it takes no more ticks")
+        if db.scalar(select(TickBatch.id).where(TickBatch.trial_id == trial.id, TickBatch.seq == seq)) is not None:
+            return False
+        db.add(
+            TickBatch(
+                trial_id=trial.id, seq=seq, t_start=float(t.min()), t_end=float(t.max()), n_ticks=n,
+                columns=names, encoding=ENCODING, data=blob,
+            )
+        )
+    return True
+
+
+def end_trial(
+    db: Session,
+    trial: Trial,
+    *,
+    end_reason: str,
+    duration_s: float,
+    outcome: str,
+    success: bool | None = None,
+    metrics: Mapping[str, Any] | None = None,
+    events: Sequence[EventRecord] = (),
+) -> Trial:
+    """Finish a running trial, which finishes its step. Repeating the call returns the trial.
+
+    Args:
+        end_reason: ``success``, ``timeout``, ``participant`` or ``aborted`` (by the experimenter).
+        duration_s: Trial time in [s].
+        outcome: The task's outcome (``complete``, ``partial``, ``failed``, ...).
+        success: Whether the task was completed; defaults to ``end_reason == "success"``.
+        metrics: Task-specific numbers to keep with the trial.
+        events: Last events to store in the same transaction (such as ``trial_end``).
+    """
+    if end_reason not in END_REASONS:
+        raise ConflictError(f"unknown end reason {end_reason!r}; reasons: {', '.join(END_REASONS)}")
+    if not (math.isfinite(duration_s) and duration_s >= 0):
+        raise ConflictError(f"duration_s must be finite and non-negative, got {duration_s!r}")
+    if not outcome or len(outcome) > 32:
+        raise ConflictError("outcome must be 1-32 characters")
+    with committing(db):
+        participant = _lock_participant(db, trial.participant_id)
+        trial = _lock_trial(db, trial.id)
+        if trial.status == "completed":
+            return trial
+        if trial.status != "running":
+            raise StepOrderError(f"trial {trial.id} was {trial.status}; start the step again")
+        _insert_events(db, trial, events)
+        trial.status = "completed"
+        trial.end_reason = end_reason
+        trial.success = bool(success) if success is not None else end_reason == "success"
+        trial.outcome = outcome
+        trial.duration_s = float(duration_s)
+        trial.metrics = dict(metrics) if metrics else None
+        trial.ended_at = utcnow()
+        _finish_step(db, participant, plan_of(participant), trial.step_key, f"trial:{trial.id}")
+    return trial
+
+
+def interrupt_trial(db: Session, trial: Trial) -> Trial:
+    """Flag a running trial as interrupted (for example when the live session crashed)."""
+    with committing(db):
+        trial = _lock_trial(db, trial.id)
+        if trial.status == "running":
+            trial.status = "interrupted"
+            trial.ended_at = utcnow()
+    return trial
+
+
+def get_trial(db: Session, participant: Participant, trial_id: int) -> Trial:
+    trial = db.get(Trial, trial_id)
+    if trial is None or trial.participant_id != participant.id:
+        raise NotFoundError(f"no trial {trial_id} for this participant")
+    return trial
+
+
+def submit_survey(
+    db: Session, participant: Participant, step_key: str, answers: Mapping[str, float], *, idempotency_key: str
+) -> tuple[SurveySubmission, bool]:
+    """Store every answer of a survey step (all items required). Returns the submission and whether
+    it was a repeat of an earlier request (then nothing new is stored)."""
+    _check_key(idempotency_key)
+    with committing(db):
+        participant = _lock_participant(db, participant.id)
+        existing = db.scalar(select(SurveySubmission).where(SurveySubmission.idempotency_key == idempotency_key))
+        if existing is not None:
+            if existing.participant_id != participant.id or existing.step_key != step_key:
+                raise ConflictError("idempotency key already used for another request")
+            return existing, True
+        plan = plan_of(participant)
+        step = _require_next(plan, _done_keys(db, participant.id), step_key)
+        if step.kind != "survey" or step.instrument is None:
+            raise StepOrderError(f"step {step_key!r} is a {step.kind}, not a survey")
+        clean = get_instrument(step.instrument).validate_answers(dict(answers))
+        block = db.scalar(select(Block).where(Block.participant_id == participant.id, Block.position == step.block_position))
+        submission = SurveySubmission(
+            participant_id=participant.id, block_id=block.id if block else None, step_key=step_key,
+            idempotency_key=idempotency_key, instrument=step.instrument, task=step.task, condition=step.condition,
+        )
+        db.add(submission)
+        db.flush()
+        for item, score in clean.items():
+            db.add(SurveyResponse(submission_id=submission.id, item=item, score=score))
+        _finish_step(db, participant, plan, step_key, f"survey:{submission.id}")
+    return submission, False
+
+
+def touch(db: Session, participant: Participant) -> None:
+    """Record that the participant's link was used just now."""
+    with committing(db):
+        row = db.get(Participant, participant.id)
+        if row is not None:
+            row.last_seen_at = utcnow()

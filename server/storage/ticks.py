@@ -1,0 +1,69 @@
+"""Tick logs in batches: one ``tick_batches`` row holds a few hundred ticks as a compressed ``.npz``.
+
+A batch is a mapping ``column -> (n,) array`` with the control loop's columns (``t``, ``axis_0``,
+``axis_1``, ``gripper_cmd``, buttons, ``mode``, ``q_i``, ``qdot_i``, ``qdot_cmd_i``, ``ee_*``,
+``gripper_pos``, ``obj_<name>_*``); every column has the same length. Arrays are stored with their
+own dtype (float64 for measurements, integers for modes and buttons) and read back without pickle.
+"""
+
+from __future__ import annotations
+
+import io
+from collections.abc import Mapping
+
+import numpy as np
+
+from server.errors import TeleopStudyError
+
+ENCODING = "npz"
+#: A batch larger than this is refused (the loop flushes every few hundred ticks).
+MAX_TICKS_PER_BATCH = 10_000
+MAX_COLUMNS = 512
+
+
+class TickBatchError(TeleopStudyError, ValueError):
+    """A tick batch is empty, ragged, non-numeric or too large."""
+
+
+def check_batch(columns: Mapping[str, np.ndarray]) -> tuple[dict[str, np.ndarray], int]:
+    """Validate a batch and return it as 1-D numeric arrays with its tick count."""
+    if not columns:
+        raise TickBatchError("a tick batch needs at least one column")
+    if "t" not in columns:
+        raise TickBatchError(f"a tick batch needs a 't' column; got {sorted(columns)[:10]}")
+    if len(columns) > MAX_COLUMNS:
+        raise TickBatchError(f"a tick batch has at most {MAX_COLUMNS} columns, got {len(columns)}")
+    arrays: dict[str, np.ndarray] = {}
+    lengths = set()
+    for name, values in columns.items():
+        if not isinstance(name, str) or not name or len(name) > 64:
+            raise TickBatchError(f"tick column names must be 1-64 character strings, got {name!r}")
+        array = np.asarray(values)
+        if array.ndim != 1:
+            raise TickBatchError(f"tick column {name!r} must be 1-D, got shape {array.shape}")
+        if array.dtype.kind not in "biuf":
+            raise TickBatchError(f"tick column {name!r} must be numeric, got dtype {array.dtype}")
+        arrays[name] = array
+        lengths.add(array.shape[0])
+    if len(lengths) != 1:
+        raise TickBatchError(f"tick columns must have equal lengths, got {sorted(lengths)}")
+    n = lengths.pop()
+    if not 1 <= n <= MAX_TICKS_PER_BATCH:
+        raise TickBatchError(f"a tick batch holds 1..{MAX_TICKS_PER_BATCH} ticks, got {n}")
+    if not np.all(np.isfinite(arrays["t"].astype(float))):
+        raise TickBatchError("tick times 't' must be finite")
+    return arrays, n
+
+
+def encode_batch(columns: Mapping[str, np.ndarray]) -> tuple[bytes, list[str], int]:
+    """Compress a batch; returns the blob, the column names in order, and the tick count."""
+    arrays, n = check_batch(columns)
+    buffer = io.BytesIO()
+    np.savez_compressed(buffer, **arrays)
+    return buffer.getvalue(), list(arrays), n
+
+
+def decode_batch(blob: bytes) -> dict[str, np.ndarray]:
+    """The columns of a stored batch."""
+    with np.load(io.BytesIO(blob), allow_pickle=False) as archive:
+        return {name: archive[name] for name in archive.files}
