@@ -70,8 +70,9 @@ def test_trials_csv_columns_and_values(exported):
     rows = read_csv(exported["out"] / "trials.csv")
     header = list(rows[0])
     # The columns in its order, the four smoothness measures, then modes beyond three
-    # (joint_ms on the 7-joint Panda has four).
-    assert header == [*TRIAL_COLUMNS, "mode_4_time_s"]
+    # (joint_ms on the 7-joint Panda has four), then whether the participant was simulated.
+    assert header == [*TRIAL_COLUMNS, "mode_4_time_s", "simulated"]
+    assert {row["simulated"] for row in rows} == {"False"}
     assert header[:18] == [
         "study", "participant", "cohort", "task", "condition", "trial", "practice", "success", "outcome", "duration_s",
         "resets_voluntary", "resets_involuntary", "mode_switches", "mode_1_time_s", "mode_2_time_s", "mode_3_time_s",
@@ -114,7 +115,8 @@ def test_smoothness_matches_the_analysis_functions(exported):
 
 def test_surveys_csv(exported):
     rows = read_csv(exported["out"] / "surveys.csv")
-    assert tuple(rows[0]) == SURVEY_COLUMNS
+    assert tuple(rows[0]) == (*SURVEY_COLUMNS, "simulated")
+    assert {row["simulated"] for row in rows} == {"False"}
     assert len(rows) == 60
     assert {r["instrument"] for r in rows} == {"competence", "nasa_tlx"}
     p1 = [r for r in rows if r["participant"] == "P0001"]
@@ -161,7 +163,7 @@ def test_conditions_csv_is_the_blinding_key(exported):
 
 def test_readme_describes_every_column(exported):
     readme = (exported["out"] / "README").read_text()
-    for column in [*TRIAL_COLUMNS, *SURVEY_COLUMNS, "mode_4_time_s", "qdot_cmd_i", "obj_<name>_x"]:
+    for column in [*TRIAL_COLUMNS, *SURVEY_COLUMNS, "mode_4_time_s", "simulated", "qdot_cmd_i", "obj_<name>_x"]:
         assert column in readme, column
     assert "SPARC" in readme
 
@@ -181,10 +183,10 @@ def test_command_line_from_empty_database_to_export(tmp_path):
     url = f"sqlite:///{tmp_path / 'cli.db'}"
     refused = run_cli("enroll", "demo", "--n", "1", "--db", url, cwd=tmp_path)
     assert refused.returncode == 2
-    assert f"is at schema revision (none), not 0001; run: teleop-study db upgrade --db {url}" in refused.stderr
+    assert f"is at schema revision (none), not 0002; run: teleop-study db upgrade --db {url}" in refused.stderr
 
     upgraded = run_cli("db", "upgrade", "--db", url, cwd=tmp_path)
-    assert upgraded.returncode == 0 and upgraded.stdout.strip() == f"database {url} is at revision 0001 (head)"
+    assert upgraded.returncode == 0 and upgraded.stdout.strip() == f"database {url} is at revision 0002 (head)"
 
     user = run_cli("user", "create", "--db", url, "--username", "boss", "--role", "admin", cwd=tmp_path)
     assert user.returncode == 0 and "created admin account 'boss'" in user.stdout
@@ -206,7 +208,7 @@ def test_command_line_from_empty_database_to_export(tmp_path):
     assert exported.stdout.startswith("exported study 'demo' to ")
     assert read_csv(tmp_path / "export" / "trials.csv") == []
     header = (tmp_path / "export" / "trials.csv").read_text().splitlines()[0]
-    assert header == ",".join(TRIAL_COLUMNS)
+    assert header == ",".join([*TRIAL_COLUMNS, "simulated"])
 
 
 def test_a_real_control_loop_trial_exports_its_measures(sqlite_db, demo_study, tmp_path):

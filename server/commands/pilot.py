@@ -1,4 +1,4 @@
-"""Simulated-participant subcommands: ``screen``."""
+"""Simulated-participant subcommands: ``pilot`` and ``screen``."""
 
 from __future__ import annotations
 
@@ -10,6 +10,25 @@ from server.errors import ConfigError
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser(
+        "pilot",
+        help="run a whole protocol with simulated participants",
+        description=(
+            "Create a study from PROTOCOL and run N simulated participants through it with the same "
+            "study logic and storage as real participants: allocation, consent, practice, trials, "
+            "surveys (synthesized from each trial's outcome, see server/pilot/surveys.py, and marked "
+            "simulated in exports) and completion. Headless and faster than real time."
+        ),
+    )
+    p.add_argument("protocol", help="protocol YAML file")
+    p.add_argument("--participants", type=int, required=True, help="number of simulated participants")
+    p.add_argument("--seed", type=int, required=True, help="study seed (allocation, scenes, participants)")
+    p.add_argument("--db", required=True, help="database URL (sqlite:///FILE or postgresql://...)")
+    p.add_argument("--name", default=None, help="study name (default: <protocol>-pilot-<seed>)")
+    p.add_argument("--checkpoint-dir", default=None, help="where relative checkpoint paths resolve")
+    p.add_argument("--json", action="store_true", help="print JSON")
+    p.set_defaults(func=cmd_pilot)
+
     p = subparsers.add_parser(
         "screen",
         help="screen a map with simulated participants against cartesian_ms",
@@ -70,4 +89,39 @@ def cmd_screen(args: argparse.Namespace) -> int:
             f"  mean time {summary['mean_time_s']:.1f} s  mode switches {summary['mean_mode_switches']:.1f}"
             f"  resets {summary['mean_resets']:.1f}"
         )
+    return 0
+
+
+def cmd_pilot(args: argparse.Namespace) -> int:
+    import sys
+
+    from server.core.config import get_settings
+    from server.pilot.pilot import run_pilot
+
+    if args.participants < 1:
+        raise ConfigError(f"--participants must be at least 1, got {args.participants}")
+    settings = get_settings(database_url=args.db, checkpoint_dir=args.checkpoint_dir)
+    report = run_pilot(
+        args.protocol,
+        participants=args.participants,
+        seed=args.seed,
+        db_url=args.db,
+        checkpoint_dir=settings.checkpoint_dir,
+        study_name=args.name,
+        log=None if args.json else (lambda line: print(line, file=sys.stderr)),
+    )
+    payload = {
+        "study_id": report.study_id,
+        "participants": len(report.participants),
+        "success_by_condition": report.success_by_condition(),
+    }
+    if args.json:
+        print(json.dumps(payload))
+    else:
+        print(
+            f"study {report.study_id} {report.study_name!r}: {len(report.participants)} simulated participants, "
+            f"{report.trials} trials, {report.simulated_s:.0f} s simulated in {report.wall_s:.0f} s"
+        )
+        for condition, rate in payload["success_by_condition"].items():
+            print(f"  {condition:<24} success {rate:.0%}")
     return 0

@@ -56,7 +56,14 @@ def participant_link(base_url: str, token: str) -> str:
 
 
 def enroll(
-    db: Session, study: Study, n: int, *, actor: str, base_url: str, site: str | None = None
+    db: Session,
+    study: Study,
+    n: int,
+    *,
+    actor: str,
+    base_url: str,
+    site: str | None = None,
+    simulated: bool = False,
 ) -> list[Enrolment]:
     """Enrol ``n`` participants and return their links (see the module docstring).
 
@@ -66,6 +73,7 @@ def enroll(
         actor: Who asks, for the audit log.
         base_url: Origin of the links.
         site: Only cohorts of this site are eligible (None: any cohort).
+        simulated: The participants are simulated (a pilot); exports mark their data.
     """
     if not 1 <= n <= MAX_ENROL_AT_ONCE:
         raise ConflictError(f"enrol between 1 and {MAX_ENROL_AT_ONCE} participants at once, got {n}")
@@ -96,6 +104,7 @@ def enroll(
                 sequence=plan.sequence,
                 plan=plan.model_dump(mode="json"),
                 status="enrolled",
+                simulated=simulated,
             )
             db.add(participant)
             db.flush()
@@ -114,7 +123,7 @@ def enroll(
             )
         db.flush()
         audit.record(
-            db, actor=actor, action="study.enroll", study_id=study.id, n=n, site=site,
+            db, actor=actor, action="study.enroll", study_id=study.id, n=n, site=site, simulated=simulated,
             protocol_version=version.version,
             participants=[{"participant": e.participant, "cohort": e.cohort, "sequence": e.sequence} for e in created],
         )

@@ -76,6 +76,8 @@ TRIAL_COLUMNS = (
     "robot_ldlj",
 )
 SURVEY_COLUMNS = ("study", "participant", "cohort", "task", "condition", "instrument", "item", "score")
+# Last column of trials.csv and surveys.csv: true for the data of simulated (pilot) participants.
+SIMULATED_COLUMN = "simulated"
 EVENT_COLUMNS = (*KEY_COLUMNS, "t", "kind", "detail")
 INTERRUPTED_COLUMNS = (*KEY_COLUMNS, "attempt", "duration_ticks_s")
 CONDITION_COLUMNS = ("cohort", "block", "task", "label", "condition", "map", "checkpoint", "n_modes")
@@ -172,13 +174,13 @@ def export_study(db: Session, study: Study, out_dir: str | Path, *, actor: str) 
     summary.trials = len(trial_rows)
 
     mode_columns = _mode_columns(trial_rows)
-    columns = [*TRIAL_COLUMNS, *mode_columns]
+    columns = [*TRIAL_COLUMNS, *mode_columns, SIMULATED_COLUMN]
     _write_csv(out / "trials.csv", columns, trial_rows)
     _write_csv(out / "events.csv", EVENT_COLUMNS, event_rows)
     _write_csv(out / "interrupted_trials.csv", INTERRUPTED_COLUMNS, _interrupted_rows(db, study, participants))
     survey_rows = list(_survey_rows(db, study, participants))
     summary.survey_items = len(survey_rows)
-    _write_csv(out / "surveys.csv", SURVEY_COLUMNS, survey_rows)
+    _write_csv(out / "surveys.csv", (*SURVEY_COLUMNS, SIMULATED_COLUMN), survey_rows)
 
     versions = list(db.scalars(select(ProtocolVersion).where(ProtocolVersion.study_id == study.id).order_by(ProtocolVersion.version)))
     condition_rows = []
@@ -288,6 +290,7 @@ def _trial_row(keys: dict[str, Any], trial: Trial, events: list[Event], ticks: p
 
     row: dict[str, Any] = dict(keys)
     row.update(
+        simulated=bool(trial.participant.simulated),
         success=bool(trial.success),
         outcome=trial.outcome,
         duration_s=trial.duration_s,
@@ -342,6 +345,7 @@ def _survey_rows(db: Session, study: Study, participants: list[Participant]) -> 
                     "instrument": instrument.export_name,
                     "item": response.item,
                     "score": response.score,
+                    SIMULATED_COLUMN: bool(participant.simulated),
                 }
 
 
@@ -396,6 +400,7 @@ trials.csv - one row per finished trial
     closer to 0 is smoother) of the joystick deflection speed and of the end-effector speed.
   joystick_sparc, joystick_ldlj, robot_sparc, robot_ldlj: SPARC and the log dimensionless jerk of
     the same two speed profiles (analysis/metrics.py documents both).
+  simulated: true for a simulated participant of a `teleop-study pilot` run, false for a person.
 
 surveys.csv - one row per answered item
   study, participant, cohort, task, condition: as above (condition is empty for a survey given
@@ -408,6 +413,8 @@ surveys.csv - one row per answered item
     weighted TLX the 15 pair choices pair:<a>|<b>.
   score: the answer. For pair:<a>|<b> items: 0 when the participant chose <a> as the larger
     contributor to workload, 1 when they chose <b>.
+  simulated: true when a simulated participant's answers were synthesized from its trial outcomes
+    (the rule is in server/pilot/surveys.py), false for a person's answers.
 
 ticks.parquet - one row per control tick (100 Hz by default) of every finished trial
   study, participant, cohort, task, condition, trial, practice: the trial, as in trials.csv.

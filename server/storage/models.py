@@ -166,6 +166,8 @@ class Participant(Base):
     sequence: Mapped[int] = mapped_column(Integer)
     plan: Mapped[dict[str, Any]] = mapped_column(JSON)
     status: Mapped[str] = mapped_column(String(16), default="enrolled")
+    # A simulated participant (``teleop-study pilot``); everything it produced is marked in exports.
+    simulated: Mapped[bool] = mapped_column(Boolean, default=False, server_default=text("false"))
     created_at: Mapped[dt.datetime] = mapped_column(Timestamp, default=utcnow)
     started_at: Mapped[dt.datetime | None] = mapped_column(Timestamp)
     completed_at: Mapped[dt.datetime | None] = mapped_column(Timestamp)

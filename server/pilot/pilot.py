@@ -1,0 +1,154 @@
+"""Pilot a whole protocol with simulated participants, through the same study logic and storage as
+real participants: allocation, consent, practice, trials, surveys and completion.
+
+Each participant is enrolled (and marked simulated), opens a session, and works through the next
+step of its plan until none is left, using the same service calls as the participant pages: page
+steps complete, trial steps begin, run in the control loop driven by a
+:class:`~server.pilot.participant.SimulatedParticipant`, and store their tick batches, events and
+end through :func:`server.web.flow.store_result`; survey steps are answered by
+:mod:`server.pilot.surveys`.
+"""
+
+from __future__ import annotations
+
+import time
+from collections import defaultdict
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from server.control.loop import ControlLoop, LoopConfig
+from server.pilot.participant import ParticipantSkill, run_simulated_trial
+from server.pilot.surveys import TrialSummary, synthesize_answers
+from server.protocols import get_instrument, load_protocol
+from server.services import audit, enrolment, runs, studies
+from server.sim.scene import Scene
+from server.storage import make_engine, make_session_factory, upgrade
+from server.web import flow
+
+
+@dataclass
+class PilotReport:
+    """What a pilot run did."""
+
+    study_id: int
+    study_name: str
+    participants: list[str] = field(default_factory=list)
+    trials: int = 0
+    successes_by_condition: dict[str, list[bool]] = field(default_factory=lambda: defaultdict(list))
+    wall_s: float = 0.0
+    simulated_s: float = 0.0
+
+    def success_by_condition(self) -> dict[str, float]:
+        """Success rate of the test trials per condition."""
+        return {c: round(float(np.mean(v)), 4) for c, v in sorted(self.successes_by_condition.items())}
+
+
+def run_pilot(
+    protocol_path: str | Path,
+    *,
+    participants: int,
+    seed: int,
+    db_url: str,
+    checkpoint_dir: Path,
+    skill: ParticipantSkill | None = None,
+    study_name: str | None = None,
+    log=None,
+) -> PilotReport:
+    """Create a study from ``protocol_path``, enrol ``participants`` simulated participants and run
+    each through its whole plan, headless and faster than real time."""
+    protocol, source = load_protocol(protocol_path, checkpoint_dir=checkpoint_dir)
+    upgrade(db_url)
+    engine = make_engine(db_url)
+    factory = make_session_factory(engine)
+    started = time.perf_counter()
+    try:
+        with factory() as db:
+            study = studies.create_study(
+                db, protocol, source, actor="pilot", seed=seed, name=study_name or f"{protocol.name}-pilot-{seed}"
+            )
+            report = PilotReport(study_id=study.id, study_name=study.name)
+            enrolled = enrolment.enroll(
+                db, study, participants, actor="pilot", base_url="http://pilot.invalid", simulated=True
+            )
+        for index, entry in enumerate(enrolled):
+            with factory() as db:
+                participant = enrolment.participant_by_token(db, entry.token)
+                _run_participant(db, factory, participant, report, checkpoint_dir, skill, seed + index, log)
+            report.participants.append(entry.participant)
+        with factory() as db:
+            audit.record(db, actor="pilot", action="study.pilot", study_id=report.study_id, participants=participants)
+            db.commit()
+    finally:
+        engine.dispose()
+    report.wall_s = time.perf_counter() - started
+    return report
+
+
+def _run_participant(db, factory, participant, report, checkpoint_dir, skill, seed, log) -> None:
+    rng = np.random.default_rng([seed, 11])
+    session = runs.open_session(db, participant)
+    block_trials: dict[int, list[TrialSummary]] = defaultdict(list)
+    while True:
+        view = flow.participant_view(db, participant)
+        step = view.step
+        if step is None:
+            break
+        if step.kind in ("consent", "instructions"):
+            runs.complete_step(db, participant, step.key, idempotency_key=flow.new_idempotency_key())
+            continue
+        if step.kind == "survey":
+            relevant = [
+                t for t in block_trials[step.block_position] if step.condition in (None, t.condition)
+            ]
+            answers = synthesize_answers(get_instrument(step.instrument), relevant, rng)
+            runs.submit_survey(db, participant, step.key, answers, idempotency_key=flow.new_idempotency_key())
+            continue
+        attempt = flow.next_attempt(db, participant, step.key)
+        spec = flow.trial_spec(view, attempt=attempt, checkpoint_dir=checkpoint_dir)
+        trial = runs.begin_trial(
+            db, participant, step.key, idempotency_key=flow.new_idempotency_key(), session_id=session.id
+        )
+        result, time_limit_s = _simulate(spec, skill)
+        flow.store_result(factory, trial.id, result)
+        db.expire_all()
+        report.trials += 1
+        report.simulated_s += result.duration_s
+        block_trials[step.block_position].append(
+            TrialSummary(step.condition, result.success, result.duration_s, time_limit_s)
+        )
+        if step.phase == "test":
+            report.successes_by_condition[step.condition or step.map or ""].append(result.success)
+        if log is not None:
+            log(f"{participant.code} {step.key}: {result.end_reason} after {result.duration_s:.1f} s")
+    runs.close_session(db, session.id, reason="completed")
+
+
+def _simulate(spec, skill: ParticipantSkill | None):
+    """Run one trial spec with a simulated participant (seeded by the spec's seed, as the scene
+    is); returns a live-session style result and the time limit that applied, in [s]."""
+    from server.live.session import TrialResult, build_action_map
+
+    scene = Scene(spec.task, spec.robot)
+    action_map = build_action_map(spec, scene.robot_name)
+    loop = ControlLoop(scene, action_map, config=LoopConfig(time_limit_s=spec.time_limit_s), seed=spec.seed)
+    started = time.time()
+    outcome = run_simulated_trial(loop, seed=spec.seed, skill=skill)
+    result = TrialResult(
+        key=spec.key,
+        spec=spec,
+        end_reason=outcome.end_reason or "timeout",
+        interruption=None,
+        success=outcome.success,
+        outcome=outcome.outcome,
+        duration_s=outcome.duration_s,
+        subtasks=dict(loop.status.subtasks),
+        metrics=dict(loop.status.metrics),
+        events=[e.as_dict() for e in loop.events],
+        ticks=loop.ticks(),
+        mode_labels=action_map.mode_labels(),
+        started_at=started,
+        ended_at=time.time(),
+    )
+    return result, loop.time_limit_s
