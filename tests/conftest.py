@@ -13,6 +13,13 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
+from hypothesis import settings
+
+# Under CI every property test draws the same examples on every run: a red build then always
+# reproduces, and a green one cannot turn red by chance.
+settings.register_profile("ci", derandomize=True, database=None)
+if os.environ.get("CI") == "true":
+    settings.load_profile("ci")
 
 PG_HOST = os.environ.get("TELEOP_TEST_PG_HOST", "127.0.0.1")
 PG_PORT = int(os.environ.get("TELEOP_TEST_PG_PORT", "5432"))
