@@ -1,7 +1,7 @@
 """Benchmark of the control loop against the same physics substeps alone, in one run.
 
-Each tick is timed as the loop runs it; right after, the same number of ``mj_step`` calls runs on
-a second ``MjData`` that mirrors the scene's state and controls, and is timed too. Interleaving the
+Each tick is timed as the loop runs it; next to it, the same number of ``mj_step`` calls runs on
+a second ``MjData`` copied from the scene's (``mj_copyData``), and is timed too. Interleaving the
 two makes their ratio robust to a busy, shared machine.
 """
 
@@ -35,11 +35,9 @@ def _measure(loop: ControlLoop, *, seconds: float, paced: bool) -> dict:
     clock = time.perf_counter
 
     def step_shadow(loop: ControlLoop) -> None:
-        # Mirror the scene so the shadow steps the same contacts, then time raw physics.
-        shadow.qpos[:] = loop.data.qpos
-        shadow.qvel[:] = loop.data.qvel
-        shadow.ctrl[:] = loop.data.ctrl
-        shadow.time = loop.data.time
+        # Mirror the whole state (warm starts and sleeping bodies included) so the shadow steps
+        # exactly what the loop steps, then time raw physics.
+        mujoco.mj_copyData(shadow, model, loop.data)
         started = clock()
         for _ in range(substeps):
             mujoco.mj_step(model, shadow)

@@ -2,6 +2,7 @@
 
 from server.sim.tasks import barrier as _barrier  # noqa: F401  (registers "barrier")
 from server.sim.tasks import pick_place as _pick_place  # noqa: F401  (registers "pick_place")
+from server.sim.tasks import pick_pour_place as _pick_pour_place  # noqa: F401
 from server.sim.tasks import pouring as _pouring  # noqa: F401  (registers "pouring")
 from server.sim.tasks import practice_blocks as _practice_blocks  # noqa: F401
 from server.sim.tasks import shelf as _shelf  # noqa: F401  (registers "shelf")

@@ -15,12 +15,14 @@ take bean centres, shape (n, 3), and return boolean masks, shape (n,).
 
 from __future__ import annotations
 
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
+
 import mujoco
 import numpy as np
 
 from server.sim.builders import geoms_of_bodies, is_grasped, set_free_pose, touching
+from server.sim.kinematics import RobotKinematics
 from server.sim.robots.base import WORLD_CONAFFINITY, WORLD_CONTYPE
 from server.sim.tasks.base import SceneHandles, Waypoint
 
@@ -34,7 +36,9 @@ class CupGeometry:
         wall_thickness: Thickness of each wall box.
         height: Height of the walls above the bottom face.
         bottom_thickness: Thickness of the bottom plate.
-        n_walls: Number of wall boxes around the polygon; a multiple of 4 puts flats facing ±x and ±y.
+        n_walls: Number of wall boxes around the polygon. Wall k faces the direction at
+            ``360° k / n_walls`` from the cup's x axis; a gripper pinches a pair of opposite flats
+            when it closes along one of those directions.
         mass: Mass of the empty cup in [kg].
     """
 
@@ -63,14 +67,18 @@ def configure_physics(spec: mujoco.MjSpec) -> None:
     """Solver options for a scene with a cup of beans; call it from the task's ``build``.
 
     * No no-slip iterations: the no-slip pass costs time in proportion to the number of contacts,
-      which a heap of beans multiplies, and the stiff cup contacts (see :func:`add_cup`) hold a
-      grasped cup without it.
+      which a heap of beans multiplies, and with the stiff cup contacts (see :func:`add_cup`) it
+      even made the Panda drop a hanging cup.
+    * Frictional impedance ten times the normal one (``impratio``): MuJoCo's soft friction lets a
+      held object creep, here about 0.15 mm/s for a hanging cup, which would add up to centimetres
+      over a two-minute trial; at 10 it is about 0.02 mm/s.
     * Sleeping islands: bodies that have come to rest (a full cup on the table, beans in the bowl)
       drop out of the simulation until something touches them, so the scene costs little more
       than the bare robot except while the cup is handled. The robot, being actuated, never sleeps;
       moving a sleeping body by setting its joint positions wakes it.
     """
     spec.option.noslip_iterations = 0
+    spec.option.impratio = 10.0
     spec.option.enableflags |= int(mujoco.mjtEnableBit.mjENBL_SLEEP)
 
 
@@ -110,6 +118,7 @@ def _polygon_walls(
 
 
 _WALL_LIFT = 0.001  # [m] gap between the table and the walls of a standing cup
+_BEAN_FRICTION = 0.5  # against the table and the bowl (frictionless against beans and the cup)
 
 
 def add_cup(
@@ -170,9 +179,6 @@ def _stiff_contact(geom: mujoco.MjsGeom) -> None:
     # Frictionless for the beans; the finger pads (condim 4) and the table (3) raise the dimension
     # of their own contacts with the cup.
     geom.condim = 1
-
-
-_BEAN_FRICTION = 0.5
 
 
 def add_beans(
@@ -268,7 +274,7 @@ class RoundContainer:
 
 @dataclass(frozen=True)
 class SquareBin:
-    """A static open box: a floor plate at ``floor_z`` and four walls; lengths in [m].
+    """A static open box of four walls standing on the table (its floor); lengths in [m].
 
     Attributes:
         centre: (x, y) of the bin.
@@ -328,44 +334,40 @@ def points_in_cup(
 def bean_start_positions(
     cup_pos: np.ndarray, geometry: CupGeometry, beans: BeanSpec, rng: np.random.Generator
 ) -> np.ndarray:
-    """Non-overlapping bean centres stacked in layers inside an upright cup, shape (count, 3).
+    """Non-overlapping bean centres, close-packed in layers inside an upright cup, shape (count, 3).
 
-    A hexagonal layout of the cavity's floor is filled layer by layer; each bean gets a small seeded
-    jitter that keeps it clear of its neighbours and the walls.
+    Layers of a hexagonal lattice trimmed to the cavity are stacked in the A-B-C order of a close
+    packing, each bean 0.5 mm clear of its neighbours and the walls and moved by a seeded jitter of
+    up to 0.25 mm, so the heap only has to drop into place (a fraction of a millimetre) on settling.
     """
     r = beans.radius
-    spacing = 2 * r + 0.001  # [m] centre-to-centre, 1 mm of clearance
-    jitter = 0.0004  # [m]
-    usable = geometry.inner_radius * np.cos(np.pi / geometry.n_walls) - r - 0.0015
-    layer = []
-    rows = int(np.floor(usable / (spacing * np.sqrt(3) / 2)))
-    for i in range(-rows, rows + 1):
-        y = i * spacing * np.sqrt(3) / 2
-        shift = 0.5 * spacing if i % 2 else 0.0
-        cols = int(np.ceil(usable / spacing)) + 1
-        for j in range(-cols, cols + 1):
-            x = j * spacing + shift
-            if np.hypot(x, y) <= usable:
-                layer.append((x, y))
-    layer = np.array(layer)  # (m, 2)
-    if len(layer) == 0:
-        raise ValueError("beans too large for the cup")
-    positions = []
-    z = geometry.bottom_thickness + r + 0.0005
+    spacing = 2 * r + 0.0005  # [m] centre to centre
+    jitter = 0.00025  # [m]
+    usable = geometry.inner_radius - r - 0.0005  # [m] largest distance of a centre from the axis
+    layer_height = spacing * np.sqrt(2.0 / 3.0)
+    shift = np.array([spacing / 2, spacing / (2 * np.sqrt(3.0))])  # from an A site to a B site
+    span = int(np.ceil(usable / spacing)) + 2
+    i, j = np.meshgrid(np.arange(-span, span + 1), np.arange(-span, span + 1))
+    i, j = i.ravel(), j.ravel()
+    lattice = np.column_stack([(i + j / 2) * spacing, j * spacing * np.sqrt(3) / 2])  # (sites, 2)
+    positions: list[np.ndarray] = []
     level = 0
     while len(positions) < beans.count:
-        # Alternate layers are turned by 30 deg so beans nest into the gaps below.
-        angle = level * np.pi / 6
-        rot = np.array([[np.cos(angle), -np.sin(angle)], [np.sin(angle), np.cos(angle)]])
-        for xy in layer @ rot.T:
-            if len(positions) == beans.count:
-                break
-            positions.append((xy[0], xy[1], z))
-        z += spacing
+        sites = lattice + (level % 3) * shift
+        sites = sites[np.hypot(sites[:, 0], sites[:, 1]) <= usable]
+        if len(sites) == 0:
+            raise ValueError(
+                f"beans of radius {r} m do not fit in a cup of inner radius {geometry.inner_radius} m"
+            )
+        sites = sites[np.argsort(np.hypot(sites[:, 0], sites[:, 1]), kind="stable")]
+        z = geometry.bottom_thickness + r + 0.0005 + level * layer_height
+        positions += [np.array([x, y, z]) for x, y in sites[: beans.count - len(positions)]]
         level += 1
-    positions = np.array(positions)
-    positions[:, :2] += rng.uniform(-jitter, jitter, size=(beans.count, 2))
-    return positions + np.asarray(cup_pos)
+    result = np.array(positions)
+    if result[:, 2].max() + r > geometry.height:
+        raise ValueError(f"{beans.count} beans do not fit in the cup")
+    result[:, :2] += rng.uniform(-jitter, jitter, size=(beans.count, 2))
+    return result + np.asarray(cup_pos)
 
 
 class BeanTracker:
@@ -432,6 +434,11 @@ class CupWithBeans:
     def count(self) -> int:
         return self.beans.count
 
+    @property
+    def body_ids(self) -> list[int]:
+        """The cup's and every bean's body id."""
+        return [self.cup_id, *self.beans.body_ids.tolist()]
+
     def cup_pose(self, data: mujoco.MjData) -> tuple[np.ndarray, np.ndarray]:
         """Cup origin (centre of its bottom face) in [m], shape (3,), and rotation, shape (3, 3).
 
@@ -466,15 +473,24 @@ class CupWithBeans:
         self.beans.set_positions(data, bean_start_positions(cup_pos, self.geometry, self.bean_spec, rng))
 
 
-def settle(handles: SceneHandles, data: mujoco.MjData, seconds: float) -> None:
-    """Step the physics for ``seconds`` so loose objects come to rest, then put the robot back.
+_FINGER_JOINTS = ("finger_left_joint", "finger_right_joint")
 
-    The arm and finger joints are restored to their state before settling and the clock to zero,
-    so the episode starts exactly where the scene reset put the robot, with the objects at rest.
-    Deterministic: the same state in gives the same state out.
+
+def settle(
+    handles: SceneHandles, data: mujoco.MjData, *, max_seconds: float, bodies: Iterable[int]
+) -> None:
+    """Step the physics until ``bodies`` are at rest (asleep), at most ``max_seconds``, then put the
+    robot back.
+
+    With sleeping enabled (:func:`configure_physics`) a heap of beans poured into a cup stops the
+    moment it is at rest, usually within 0.3-0.6 s. The arm and finger joints are restored to their
+    state before settling and the clock to zero, so the episode starts exactly where the scene reset
+    put the robot, with the objects at rest. Deterministic: the same state in gives the same state
+    out.
     """
     m = handles.model
-    n_steps = int(round(seconds / m.opt.timestep))
+    n_steps = int(round(max_seconds / m.opt.timestep))
+    trees = np.unique(m.body_treeid[list(bodies)])
     robot_qadr = np.concatenate(
         [handles.arm_qpos_adr, [m.joint(j).qposadr[0] for j in _FINGER_JOINTS]]
     ).astype(int)
@@ -486,6 +502,8 @@ def settle(handles: SceneHandles, data: mujoco.MjData, seconds: float) -> None:
     data.qacc_warmstart[:] = 0.0
     for _ in range(n_steps):
         mujoco.mj_step(m, data)
+        if (data.tree_asleep[trees] >= 0).all():  # a negative value counts down to sleep
+            break
     data.qpos[robot_qadr] = robot_q
     data.qvel[robot_dadr] = 0.0
     data.qacc_warmstart[:] = 0.0
@@ -493,11 +511,24 @@ def settle(handles: SceneHandles, data: mujoco.MjData, seconds: float) -> None:
     mujoco.mj_forward(m, data)
 
 
-_FINGER_JOINTS = ("finger_left_joint", "finger_right_joint")
-
-
 # --------------------------------------------------------------------------------------------------
 # Scripted-expert helpers: a horizontal side grasp of a cup and a pour by rolling the wrist.
+
+#: Tool centre above the cup's bottom face in a side grasp, in [m].
+GRASP_HEIGHT = 0.065
+#: Tool centre beyond the cup's axis along the approach in a side grasp, in [m].
+GRASP_DEPTH = 0.004
+#: Start of the straight approach, behind the cup's axis, in [m].
+APPROACH_BACKOFF = 0.10
+#: Angular speed the expert allows, in [rad/s] (its default ``max_angular_speed``).
+_EXPERT_TURN_RATE = 1.0
+#: Largest orientation change handed to the expert in one waypoint, in [rad].
+_MAX_TURN_STEP = np.radians(60.0)
+
+
+def rotation_angle(start: np.ndarray, end: np.ndarray) -> float:
+    """Angle [rad] of the rotation from ``start`` to ``end`` (both (3, 3))."""
+    return float(np.arccos(np.clip((np.trace(end @ start.T) - 1.0) / 2.0, -1.0, 1.0)))
 
 
 def axis_angle_matrix(axis: Iterable[float], angle: float) -> np.ndarray:
@@ -527,7 +558,7 @@ def geodesic_steps(start: np.ndarray, end: np.ndarray, max_step: float) -> list[
     weakens beyond a quarter turn, so large turns are handed to it in steps.
     """
     relative = end @ start.T
-    angle = float(np.arccos(np.clip((np.trace(relative) - 1.0) / 2.0, -1.0, 1.0)))
+    angle = rotation_angle(start, end)
     if angle < 1e-6:
         return []
     axis = np.array(
@@ -540,35 +571,42 @@ def geodesic_steps(start: np.ndarray, end: np.ndarray, max_step: float) -> list[
     return [axis_angle_matrix(axis, angle * k / n) @ start for k in range(1, n + 1)]
 
 
-#: Tool centre above the cup's bottom face in a side grasp, in [m].
-GRASP_HEIGHT = 0.065
-#: Tool centre beyond the cup's axis along the approach in a side grasp, in [m].
-GRASP_DEPTH = 0.004
-#: Start of the straight approach, behind the cup's axis, in [m].
-APPROACH_BACKOFF = 0.10
-#: Angular speed the expert allows, in [rad/s] (its default ``max_angular_speed``).
-_EXPERT_TURN_RATE = 1.0
-
-
 def _turn_hold(angle: float) -> float:
     """Hold [s] that lets the expert finish turning by ``angle`` [rad] at a reached position."""
-    return abs(angle) / _EXPERT_TURN_RATE + 0.4
+    return abs(angle) / _EXPERT_TURN_RATE + 0.25
 
 
 def grasp_cup_plan(
-    cup_pos: np.ndarray, *, heading: float, current_rotation: np.ndarray, lift_to: float
+    cup_pos: np.ndarray,
+    *,
+    heading: float,
+    current_position: np.ndarray,
+    current_rotation: np.ndarray,
+    lift_to: float,
 ) -> list[Waypoint]:
-    """Turn the tool to a side grasp, approach the cup standing at ``cup_pos`` (its bottom centre,
-    [m]) along ``heading`` [rad], close the fingers on it and lift it to tool height ``lift_to``."""
+    """Turn the tool to a side grasp on the way from ``current_position`` to above the approach,
+    approach the cup standing at ``cup_pos`` (its bottom centre, [m]) along ``heading`` [rad], close
+    the fingers on it and lift it to tool height ``lift_to``."""
     rot = side_grasp_rotation(heading)
     u = np.array([np.cos(heading), np.sin(heading), 0.0])
     z = cup_pos[2] + GRASP_HEIGHT
     behind = np.array([cup_pos[0], cup_pos[1], z]) - APPROACH_BACKOFF * u
     at = np.array([cup_pos[0], cup_pos[1], z]) + GRASP_DEPTH * u
     above = behind + np.array([0.0, 0.0, 0.10])
-    plan = [Waypoint(above, current_rotation, tolerance_m=0.02, max_speed=0.3)]
-    for step in geodesic_steps(current_rotation, rot, np.radians(45.0)):
-        plan.append(Waypoint(above, step, tolerance_m=0.02, hold_s=_turn_hold(np.radians(45.0)), max_speed=0.3))
+    start = np.asarray(current_position, dtype=float)
+    steps = geodesic_steps(current_rotation, rot, _MAX_TURN_STEP)
+    turn = rotation_angle(current_rotation, rot) / max(len(steps), 1)
+    # Turn on the way, so that the arm never has to reach far with the tool still pointing down.
+    plan = [
+        Waypoint(
+            start + (above - start) * (k / len(steps)),
+            step,
+            tolerance_m=0.02,
+            hold_s=_turn_hold(turn),
+            max_speed=0.3,
+        )
+        for k, step in enumerate(steps, start=1)
+    ]
     plan += [
         Waypoint(behind, rot, tolerance_m=0.005, hold_s=0.2, max_speed=0.2),
         Waypoint(at, rot, tolerance_m=0.004, max_speed=0.1),
@@ -603,17 +641,19 @@ def pour_plan(
     spout /= max(np.linalg.norm(spout), 1e-9)
     rim = np.asarray(target, dtype=float) - lead * spout
     tcp = rim - (geometry.height - GRASP_HEIGHT) * cup_axis
+    high = np.array([tcp[0], tcp[1], carry_height])
     plan = [
-        Waypoint(np.array([tcp[0], tcp[1], carry_height]), rot, gripper=1.0, tolerance_m=0.015, max_speed=0.25),
+        Waypoint(high, rot, gripper=1.0, tolerance_m=0.015, max_speed=0.25),
         Waypoint(tcp, rot, gripper=1.0, tolerance_m=0.008, max_speed=0.15),
     ]
     turn = _turn_hold(angle / steps)
     for k in range(1, steps + 1):
         tilt = axis_angle_matrix(u, angle * k / steps) @ rot
-        plan.append(Waypoint(tcp, tilt, gripper=1.0, hold_s=turn + (hold_s if k == steps else 0.0), tolerance_m=0.01))
+        hold = turn + (hold_s if k == steps else 0.0)
+        plan.append(Waypoint(tcp, tilt, gripper=1.0, hold_s=hold, tolerance_m=0.02))
     for k in range(steps - 1, -1, -1):
         tilt = axis_angle_matrix(u, angle * k / steps) @ rot
-        plan.append(Waypoint(tcp, tilt, gripper=1.0, hold_s=turn, tolerance_m=0.01))
+        plan.append(Waypoint(tcp, tilt, gripper=1.0, hold_s=turn, tolerance_m=0.02))
     return plan
 
 
@@ -630,5 +670,111 @@ def place_cup_plan(place_pos: np.ndarray, *, heading: float, carry_height: float
         Waypoint(at, rot, gripper=1.0, tolerance_m=0.005, max_speed=0.1),
         Waypoint(at, rot, gripper=0.0, hold_s=0.5, tolerance_m=0.01, max_speed=0.05),
         Waypoint(behind, rot, gripper=0.0, tolerance_m=0.01, max_speed=0.15),
-        Waypoint(np.array([behind[0], behind[1], carry_height]), rot, gripper=0.0, tolerance_m=0.02, max_speed=0.25),
+        Waypoint(
+            np.array([behind[0], behind[1], carry_height]), rot, gripper=0.0, tolerance_m=0.02, max_speed=0.25
+        ),
     ]
+
+
+# --------------------------------------------------------------------------------------------------
+# Choosing a grasp heading that the robot at hand can follow.
+
+#: Side-grasp headings tried in order, in [rad]. Each closes the fingers (at heading + 90°) onto a
+#: pair of flats of the 12-wall cup.
+CANDIDATE_HEADINGS = tuple(np.radians(d) for d in (-60.0, -30.0, -90.0, 0.0, 30.0))
+
+
+def rehearse(
+    handles: SceneHandles,
+    plan: list[Waypoint],
+    *,
+    avoid_geoms: frozenset[int],
+    tick_s: float = 0.02,
+    timeout_s: float = 6.0,
+    max_turn_error: float = np.radians(5.0),
+) -> bool:
+    """Whether the scripted expert, following ``plan`` kinematically from the robot's home pose,
+    reaches every waypoint without a robot geom other than the finger pads touching ``avoid_geoms``.
+
+    The rehearsal mirrors the expert's control law (the same differential IK, gains, speed caps and
+    the loop's joint-limit margin) without physics, so it says which of several plans a robot can
+    carry out before any is run. A waypoint fails if its position is not reached within
+    ``timeout_s`` [s] or the orientation is more than ``max_turn_error`` [rad] off after its hold.
+    """
+    # Imported here: the control package imports the scene builder, which imports the tasks.
+    from server.control.expert import ExpertConfig, rotation_error
+    from server.control.ik import DifferentialIK
+    from server.control.loop import LoopConfig
+
+    config, loop = ExpertConfig(), LoopConfig()
+    robot = handles.robot
+    ik = DifferentialIK(robot.name)
+    lo, hi = robot.q_lower + loop.limit_margin, robot.q_upper - loop.limit_margin
+    m = handles.model
+    scratch = mujoco.MjData(m)
+    robot_geoms = [g for g in range(m.ngeom) if m.geom_bodyid[g] in handles.arm_body_ids]
+    robot_geoms = frozenset(g for g in robot_geoms if g not in handles.finger_geom_ids)
+
+    def collides(q: np.ndarray) -> bool:
+        scratch.qpos[handles.arm_qpos_adr] = q
+        mujoco.mj_kinematics(m, scratch)
+        mujoco.mj_collision(m, scratch)
+        for g1, g2 in scratch.contact.geom[: scratch.ncon]:
+            if (g1 in robot_geoms and g2 in avoid_geoms) or (g2 in robot_geoms and g1 in avoid_geoms):
+                return True
+        return False
+
+    q = robot.q_home.copy()
+    position, rotation = ik.ee_pose(q)
+    for waypoint in plan:
+        target_rot = rotation if waypoint.rotation is None else np.asarray(waypoint.rotation)
+        hold_ticks = int(round(waypoint.hold_s / tick_s))
+        held = 0
+        for tick in range(int(timeout_s / tick_s) + hold_ticks):
+            position, rotation = ik.ee_pose(q)
+            error = waypoint.position - position
+            linear = config.position_gain * error
+            speed = float(np.linalg.norm(linear))
+            if speed > waypoint.max_speed:
+                linear *= waypoint.max_speed / speed
+            angular = config.rotation_gain * rotation_error(rotation, target_rot)
+            angular_speed = float(np.linalg.norm(angular))
+            if angular_speed > config.max_angular_speed:
+                angular *= config.max_angular_speed / angular_speed
+            velocity = ik.solve(q, np.concatenate([linear, angular]))
+            velocity = np.clip(velocity, -robot.velocity_limit, robot.velocity_limit)
+            q = np.clip(q + tick_s * velocity, lo, hi)
+            if tick % 5 == 0 and collides(q):
+                return False
+            if np.linalg.norm(error) <= waypoint.tolerance_m:
+                held += 1
+                if held > hold_ticks:
+                    break
+        else:
+            return False
+        if rotation_angle(rotation, target_rot) > max_turn_error:
+            return False
+    return True
+
+
+def choose_heading(
+    handles: SceneHandles,
+    make_plan: Callable[[float, np.ndarray, np.ndarray], list[Waypoint]],
+    *,
+    avoid_geoms: frozenset[int],
+    candidates: tuple[float, ...] = CANDIDATE_HEADINGS,
+) -> float:
+    """The first of ``candidates`` [rad] whose plan the robot can follow (see :func:`rehearse`).
+
+    Args:
+        handles: The scene's handles.
+        make_plan: ``make_plan(heading, start_position (3,), start_rotation (3, 3))`` returns the
+            expert's waypoints for a grasp along ``heading`` from the robot's home pose.
+        avoid_geoms: Geoms the robot must not touch (the table and the task's fixtures).
+        candidates: Headings to try, in order; the first is returned if none can be followed.
+    """
+    home_position, home_rotation = RobotKinematics(handles.robot.name).ee_pose(handles.robot.q_home)
+    for heading in candidates:
+        if rehearse(handles, make_plan(heading, home_position, home_rotation), avoid_geoms=avoid_geoms):
+            return heading
+    return candidates[0]

@@ -3,10 +3,11 @@
 Layout (world frame, table top z = 0, robot base at the origin facing +x), in [m]:
 
 * the cup (5 cm across the flats, 10 cm tall, 12 thin walls and a bottom, 60 g) starts on its
-  spot, a grey disc at (0.40, 0.14); each reset moves it by up to ±1 cm in x and y;
-* 20 beans (spheres of 6 mm radius, 2 g each) start inside it in three layers with seeded jitter,
-  and the reset lets them settle for 0.3 s of physics so every episode starts at rest;
-* the bowl (15 cm across, 3.5 cm tall rim, the table is its floor) stands at (0.42, -0.13).
+  spot, a grey disc at (0.45, -0.12); each reset moves it by up to ±1 cm in x and y;
+* 20 beans (spheres of 6 mm radius, 2 g each) start close-packed inside it with a seeded jitter,
+  and the reset steps the physics until they are at rest (about 0.5 s, at most 1.5 s), so every
+  episode starts still and the same seed gives the same start;
+* the bowl (15 cm across, 3.5 cm tall rim, the table is its floor) stands at (0.45, 0.14).
 
 Predicates:
 
@@ -23,6 +24,13 @@ other than the finger pads touches the table ("collision_table"). Beans spilt on
 a reset; ``beans_spilt`` counts the beans in neither the cup nor the bowl.
 
 Only the cup is logged per tick (:attr:`Pouring.object_names`); the bean counts are metrics.
+
+Expert: the gripper turns horizontal and pinches the cup by two opposite walls (a side grasp), lifts
+it, carries it beside the bowl and rolls the wrist by 115° (in three steps) so the beans run out of
+the rim into the bowl, rolls back, sets the cup down on its spot, opens and backs away. The
+approach heading is the first of :data:`~server.sim.tasks._containers.CANDIDATE_HEADINGS` that the
+robot can follow without touching the table or the bowl, found by a kinematic rehearsal of the
+plan (-60° for both built-in arms).
 """
 
 from __future__ import annotations
@@ -55,13 +63,12 @@ UPRIGHT_COS = float(np.cos(np.radians(15.0)))
 ON_TABLE_Z = 0.01  # [m], cup origin at most this high for the cup to stand on the table
 LIFT_HEIGHT = 0.02  # [m], cup bottom above the table for a grasp to count
 SUCCESS_FRACTION = 0.5  # of the beans, in the bowl
-SETTLE_S = 0.3  # [s] of physics in reset so the beans come to rest
+SETTLE_S = 1.5  # [s], longest the reset lets the beans settle (they usually rest within 0.6 s)
 
 # Expert geometry, in [m] and [rad].
-HEADING = np.radians(-60.0)  # horizontal approach direction of the side grasp
 CARRY_HEIGHT = 0.20  # tool centre while carrying
-POUR_RIM_HEIGHT = 0.12  # height of the tilted cup's rim centre
-POUR_LEAD = 0.045  # rim centre short of the bowl's axis, along the pour
+POUR_RIM_HEIGHT = 0.15  # height of the tilted cup's rim centre
+POUR_LEAD = 0.055  # rim centre short of the bowl's axis, along the pour
 POUR_ANGLE = np.radians(-115.0)  # roll about the tool axis; negative turns the mouth to the left
 
 
@@ -78,6 +85,8 @@ class Pouring(Task):
     subtask_names: ClassVar[tuple[str, ...]] = ("grasp", "pour", "place")
     outcomes: ClassVar[tuple[str, ...]] = ("complete", "partial", "failed")
     object_names: ClassVar[tuple[str, ...]] = ("cup",)
+    #: Side-grasp heading [rad] of the expert per robot name, chosen on first use.
+    _headings: ClassVar[dict[str, float]] = {}
 
     def build(self, spec: mujoco.MjSpec, robot: RobotInfo) -> None:
         containers.configure_physics(spec)
@@ -98,14 +107,18 @@ class Pouring(Task):
         self.cup = containers.CupWithBeans(
             handles, cup="cup", bean_names=self.bean_names, geometry=CUP, beans=BEANS
         )
-        self._table_geoms = frozenset({handles.model.geom("table").id})
+        m = handles.model
+        self._table_geoms = frozenset({m.geom("table").id})
+        self._avoid_geoms = self._table_geoms | frozenset(
+            g for g in range(m.ngeom) if m.geom_bodyid[g] == m.body("bowl").id
+        )
         self._latch = SubtaskLatch(self.subtask_names)
 
     def reset(self, data: mujoco.MjData, rng: np.random.Generator) -> None:
         self._latch.clear()
         dx, dy = rng.uniform(-CUP_JITTER, CUP_JITTER, size=2)
         self.cup.fill(data, (CUP_SPOT[0] + dx, CUP_SPOT[1] + dy, 0.0), rng)
-        containers.settle(self.h, data, SETTLE_S)
+        containers.settle(self.h, data, max_seconds=SETTLE_S, bodies=self.cup.body_ids)
 
     def bean_counts(self, data: mujoco.MjData) -> dict[str, int]:
         """Beans in the cup, in the bowl (and not in the cup) and elsewhere."""
@@ -147,20 +160,53 @@ class Pouring(Task):
         )
 
     def expert_plan(self, data: mujoco.MjData, rng: np.random.Generator) -> list[Waypoint]:
-        """Side grasp, lift, carry beside the bowl, roll the wrist 125° to pour, roll back, set the
-        cup down on its spot, open, back off and rise. ``rng`` varies the pour angle slightly."""
+        """Side grasp, lift, carry beside the bowl, roll the wrist 115° to pour, roll back, set the
+        cup down on its spot, open, back off and rise. ``rng`` varies the pour angle slightly.
+
+        The grasp heading is the first of :data:`~server.sim.tasks._containers.CANDIDATE_HEADINGS`
+        whose plan the robot can follow (rehearsed once per robot and process, from the nominal
+        cup position).
+        """
         cup_pos, _ = self.cup.cup_pose(data)
+        here = data.site_xpos[self.h.ee_site_id].copy()
         current = data.site_xmat[self.h.ee_site_id].reshape(3, 3).copy()
         angle = POUR_ANGLE + rng.uniform(-0.05, 0.05)
+        return self._plan(cup_pos, here, current, heading=self.heading(), angle=angle)
+
+    def heading(self) -> float:
+        """The side-grasp heading [rad] the expert uses on this scene's robot."""
+        robot = self.h.robot.name
+        if robot not in self._headings:
+            # The layout is fixed, so the choice depends on the robot alone: rehearse once per process.
+            self._headings[robot] = containers.choose_heading(
+                self.h,
+                lambda heading, here, current: self._plan(
+                    np.array([*CUP_SPOT, 0.0]), here, current, heading=heading, angle=POUR_ANGLE
+                ),
+                avoid_geoms=self._avoid_geoms,
+            )
+        return self._headings[robot]
+
+    def _plan(
+        self, cup_pos: np.ndarray, here: np.ndarray, current: np.ndarray, *, heading: float, angle: float
+    ) -> list[Waypoint]:
         return (
-            containers.grasp_cup_plan(cup_pos, heading=HEADING, current_rotation=current, lift_to=CARRY_HEIGHT)
+            containers.grasp_cup_plan(
+                cup_pos,
+                heading=heading,
+                current_position=here,
+                current_rotation=current,
+                lift_to=CARRY_HEIGHT,
+            )
             + containers.pour_plan(
                 np.array([*BOWL.centre, POUR_RIM_HEIGHT]),
-                heading=HEADING,
+                heading=heading,
                 angle=angle,
                 geometry=CUP,
                 carry_height=CARRY_HEIGHT,
                 lead=POUR_LEAD,
             )
-            + containers.place_cup_plan(np.array([*CUP_SPOT, 0.0]), heading=HEADING, carry_height=CARRY_HEIGHT)
+            + containers.place_cup_plan(
+                np.array([*CUP_SPOT, 0.0]), heading=heading, carry_height=CARRY_HEIGHT
+            )
         )
