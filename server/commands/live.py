@@ -1,0 +1,88 @@
+"""Live-teleoperation benchmark subcommands: ``bench-stream``, ``bench-sessions``, ``bench-latency``.
+
+They run the real server (app factory, uvicorn, live sessions in their own processes, the viewer
+proxy) against simulated browsers in a separate process; see :mod:`server.live.bench`. They are
+measurements, not tests: the figures depend on the machine and on what else it is running, so each
+result records the load average.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser(
+        "bench-stream",
+        help="time one frame of pose streaming, per-geom handles against instanced batches",
+        description=(
+            "Stream a task scene whose arm moves every frame through viser, once with one handle per "
+            "geom (the naive design) and once with the instanced batches the server uses, and print "
+            "the per-frame cost on the simulation thread (p50/p95/p99/mean in ms). Target: at most "
+            "0.5 ms a frame for the batches."
+        ),
+    )
+    p.add_argument("--task", default="pick_place", help="registered task name (default pick_place)")
+    p.add_argument("--frames", type=int, default=1000, help="frames to time per design (default 1000)")
+    p.set_defaults(func=cmd_stream)
+
+    p = subparsers.add_parser(
+        "bench-sessions",
+        help="count concurrent live sessions that hold 100 Hz",
+        description=(
+            "Start the web server on a temporary database, enrol N participants and drive all of them "
+            "at once from simulated browsers (a viewer through the proxy and a 30 Hz input stream "
+            "each). Over the measured window, report each session's real-time factor and missed-tick "
+            "fraction; a session holds 100 Hz at a real-time factor of 1.00 +/- 0.01 with under 0.1% "
+            "missed ticks. With several --sessions values, runs each in turn."
+        ),
+    )
+    p.add_argument("--sessions", type=int, nargs="+", default=[8], help="session counts to try (default 8)")
+    p.add_argument("--seconds", type=float, default=20.0, help="measured window in s (default 20)")
+    p.add_argument("--warmup", type=float, default=4.0, help="warm-up before measuring in s (default 4)")
+    p.add_argument("--task", default="pick_place", help="registered task name (default pick_place)")
+    p.add_argument("--per-session", action="store_true", help="include every session's figures")
+    p.set_defaults(func=cmd_sessions)
+
+    p = subparsers.add_parser(
+        "bench-latency",
+        help="time input message -> pose update on loopback (p50/p95/p99)",
+        description=(
+            "Start the web server and one simulated participant; move the stick from rest at random "
+            "moments and time the pose update each move causes: at the server (message received -> "
+            "pose frame pushed to viser and flushed) and at the client (message sent -> frame "
+            "received through the proxy). Target: p95 below 30 ms at the server."
+        ),
+    )
+    p.add_argument("--probes", type=int, default=100, help="moves to time (default 100)")
+    p.add_argument("--load-sessions", type=int, default=0, help="other participants driving at the same time")
+    p.add_argument("--task", default="pick_place", help="registered task name (default pick_place)")
+    p.set_defaults(func=cmd_latency)
+
+
+def cmd_stream(args: argparse.Namespace) -> int:
+    from server.live.bench import stream_cost
+
+    print(json.dumps(stream_cost(task=args.task, frames=args.frames), indent=2))
+    return 0
+
+
+def cmd_sessions(args: argparse.Namespace) -> int:
+    from server.live.bench import concurrency
+
+    results = []
+    for n in args.sessions:
+        result = concurrency(n, seconds=args.seconds, warmup_s=args.warmup, task=args.task)
+        if not args.per_session:
+            result.pop("per_session")
+        results.append(result)
+        print(json.dumps(result, indent=2), flush=True)
+    return 0
+
+
+def cmd_latency(args: argparse.Namespace) -> int:
+    from server.live.bench import latency
+
+    print(json.dumps(latency(probes=args.probes, load_sessions=args.load_sessions, task=args.task), indent=2))
+    return 0

@@ -1,0 +1,1 @@
+"""Live teleoperation: per-participant sessions, scene streaming and the input channel."""

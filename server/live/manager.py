@@ -1,0 +1,176 @@
+"""Creates, finds and destroys live sessions; bounds how many run at once.
+
+One :class:`SessionManager` belongs to one web application (it is started and stopped in the app's
+lifespan). Sessions are keyed by a string the caller chooses (the participant's id, or
+``demo:<user>`` for an experimenter recording demonstrations). Trial results are delivered on a
+small worker pool so that saving them never delays a tick.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
+
+from typing import Literal
+
+from server.errors import ConfigError, TeleopStudyError
+from server.live.session import LiveSession, TrialResult
+
+
+class SessionLimitError(TeleopStudyError):
+    """Every live-session slot is taken."""
+
+
+class SessionManager:
+    """The application's live sessions.
+
+    Args:
+        max_sessions: How many sessions may exist at once (each holds a scene, a thread and a
+            viser server). A 2-core machine holds 8 at 100 Hz; see the README's Performance section.
+        on_trial_end: Default ``on_trial_end`` for new sessions (called on the worker pool).
+        idle_timeout_s: A session with no participant connected and no trial running for this long,
+            in [s], is destroyed by :meth:`reap_idle` (and by the reaper thread, once started).
+        isolation: ``thread``: sessions run in this process (tests, scripts); ``process``: each in
+            a child process of its own (:class:`~server.live.worker.SessionProcess`), which is how
+            the web server holds 8 sessions at 100 Hz on two cores.
+        session_options: Keyword options passed to every :class:`LiveSession`.
+    """
+
+    def __init__(
+        self,
+        *,
+        max_sessions: int = 8,
+        on_trial_end: Callable[[TrialResult], None] | None = None,
+        idle_timeout_s: float = 600.0,
+        isolation: Literal["thread", "process"] = "thread",
+        **session_options,
+    ) -> None:
+        if isolation not in ("thread", "process"):
+            raise ConfigError(f"isolation must be 'thread' or 'process', got {isolation!r}")
+        self.isolation = isolation
+        self.max_sessions = int(max_sessions)
+        self.on_trial_end = on_trial_end
+        self.idle_timeout_s = float(idle_timeout_s)
+        self.session_options = session_options
+        self._sessions: dict[str, LiveSession] = {}
+        self._idle_since: dict[str, float] = {}
+        self._lock = threading.Lock()
+        self._executor: ThreadPoolExecutor | None = None
+        self._reaper: threading.Thread | None = None
+        self._stopping = threading.Event()
+
+    # ---------------------------------------------------------------------------------------------
+
+    def start(self) -> None:
+        """Start the worker pool and the idle reaper."""
+        if self._executor is None:
+            self._executor = ThreadPoolExecutor(max_workers=2, thread_name_prefix="live-results")
+        if self._reaper is None:
+            self._stopping.clear()
+            self._reaper = threading.Thread(target=self._reap_forever, name="live-reaper", daemon=True)
+            self._reaper.start()
+
+    def stop(self) -> None:
+        """Stop every session (running trials are interrupted and saved), then the worker pool."""
+        self._stopping.set()
+        with self._lock:
+            sessions = list(self._sessions.values())
+            self._sessions.clear()
+            self._idle_since.clear()
+        for session in sessions:
+            session.stop()
+        if self._executor is not None:
+            self._executor.shutdown(wait=True)
+            self._executor = None
+        if self._reaper is not None:
+            self._reaper.join(2.0)
+            self._reaper = None
+
+    # ---------------------------------------------------------------------------------------------
+
+    def get(self, key: str) -> LiveSession | None:
+        with self._lock:
+            return self._sessions.get(key)
+
+    def get_or_create(
+        self, key: str, *, on_trial_end: Callable[[TrialResult], None] | None = None, **options
+    ) -> LiveSession:
+        """The session for ``key``, created and started if needed.
+
+        Raises:
+            SessionLimitError: ``max_sessions`` sessions exist already.
+        """
+        with self._lock:
+            session = self._sessions.get(key)
+            if session is not None and session.alive:
+                return session
+            if session is not None:  # its thread or process died: replace it
+                self._sessions.pop(key)
+                self._idle_since.pop(key, None)
+            if len(self._sessions) >= self.max_sessions:
+                raise SessionLimitError(
+                    f"all {self.max_sessions} live-session slots are in use; try again in a few minutes"
+                )
+            if self._executor is None:
+                self.start()
+            merged = {**self.session_options, **options}
+            if self.isolation == "process":
+                from server.live.worker import SessionProcess
+
+                factory = SessionProcess
+            else:
+                factory = LiveSession
+            session = factory(
+                key,
+                on_trial_end=on_trial_end or self.on_trial_end,
+                executor=self._executor,
+                **merged,
+            )
+            self._sessions[key] = session
+        session.start()
+        return session
+
+    def destroy(self, key: str) -> None:
+        """Stop and forget the session for ``key`` (a no-op when there is none)."""
+        with self._lock:
+            session = self._sessions.pop(key, None)
+            self._idle_since.pop(key, None)
+        if session is not None:
+            session.stop()
+
+    def keys(self) -> list[str]:
+        with self._lock:
+            return list(self._sessions)
+
+    def sessions(self) -> dict[str, LiveSession]:
+        with self._lock:
+            return dict(self._sessions)
+
+    def __len__(self) -> int:
+        with self._lock:
+            return len(self._sessions)
+
+    # ---------------------------------------------------------------------------------------------
+
+    def reap_idle(self, now: float | None = None) -> list[str]:
+        """Destroy sessions idle for longer than ``idle_timeout_s``; returns their keys."""
+        now = time.monotonic() if now is None else now
+        expired = []
+        with self._lock:
+            for key, session in self._sessions.items():
+                busy = session.connected or session.snapshot().get("state") == "running"
+                if busy:
+                    self._idle_since.pop(key, None)
+                    continue
+                since = self._idle_since.setdefault(key, now)
+                if now - since >= self.idle_timeout_s:
+                    expired.append(key)
+        for key in expired:
+            self.destroy(key)
+        return expired
+
+    def _reap_forever(self) -> None:
+        while not self._stopping.wait(5.0):
+            self.reap_idle()

@@ -1,0 +1,119 @@
+"""Relay a browser's viser websocket to a session's loopback-only viser server.
+
+viser's client connects to the URL it was loaded from (``/p/<token>/viewer/`` → websocket
+``/p/<token>/viewer``) and offers the subprotocol ``viser-v<version>``; the relay accepts with the
+same subprotocol, opens its own connection to ``ws://127.0.0.1:<port>`` and copies binary frames
+both ways until either side closes. The web server authenticates the browser before calling
+:func:`relay_viewer`, so the viser server itself is never exposed.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import functools
+import gzip
+from importlib import resources
+
+from starlette.websockets import WebSocket, WebSocketDisconnect
+
+#: Largest frame accepted from a browser (camera updates are a few hundred bytes).
+MAX_CLIENT_FRAME_BYTES = 256 * 1024
+
+
+def viser_subprotocol(websocket: WebSocket) -> str | None:
+    """The ``viser-v...`` subprotocol the browser offers, if any."""
+    for protocol in websocket.scope.get("subprotocols", []):
+        if protocol.startswith("viser-v"):
+            return protocol
+    return None
+
+
+#: Participants see the scene only: viser's own panel and notifications are hidden.
+VIEWER_STYLE = (
+    b"<style>.mantine-Notifications-root,[data-testid=\"floating-panel\"]{display:none!important}"
+    b"body{background:#e9edf2}</style>"
+)
+
+
+@functools.lru_cache(maxsize=1)
+def viewer_html() -> tuple[bytes, bytes]:
+    """viser's client (one self-contained HTML file shipped in the package) with
+    :data:`VIEWER_STYLE` added: (raw, gzipped)."""
+    raw = resources.files("viser").joinpath("client/build/index.html").read_bytes()
+    head_end = raw.find(b"</head>")
+    if head_end >= 0:
+        raw = raw[:head_end] + VIEWER_STYLE + raw[head_end:]
+    return raw, gzip.compress(raw, compresslevel=6)
+
+
+def _is_camera_report(data: bytes) -> bool:
+    """Whether a browser→viser message (plain msgpack) is a ``ViewerCameraMessage``."""
+    import msgspec
+
+    try:
+        message = msgspec.msgpack.decode(data)
+    except msgspec.DecodeError:
+        return False
+    return isinstance(message, dict) and message.get("type") == "ViewerCameraMessage"
+
+
+async def relay_viewer(websocket: WebSocket, port: int, *, read_only: bool = False) -> None:
+    """Accept ``websocket`` and relay it to the viser server on ``127.0.0.1:port`` until closed.
+
+    Args:
+        websocket: The browser's connection, already authorised, not yet accepted.
+        port: The session's viser port.
+        read_only: Pass on only the browser's camera reports (viser counts a viewer once it has
+            reported its camera) and drop everything else it sends (clicks, GUI input), for
+            observers such as the experimenter's live view.
+    """
+    import websockets.asyncio.client
+    import websockets.exceptions
+    from websockets.typing import Subprotocol
+
+    protocol = viser_subprotocol(websocket)
+    try:
+        upstream = await websockets.asyncio.client.connect(
+            f"ws://127.0.0.1:{port}",
+            subprotocols=[Subprotocol(protocol)] if protocol else None,
+            max_size=64 * 1024 * 1024,
+            compression=None,
+            open_timeout=5,
+            ping_interval=None,
+        )
+    except (OSError, asyncio.TimeoutError, websockets.exceptions.WebSocketException):
+        await websocket.close(code=1011, reason="viewer unavailable")
+        return
+    await websocket.accept(subprotocol=protocol)
+
+    async def browser_to_viser() -> None:
+        while True:
+            message = await websocket.receive()
+            if message["type"] == "websocket.disconnect":
+                return
+            data = message.get("bytes")
+            if data is None or len(data) > MAX_CLIENT_FRAME_BYTES:
+                continue
+            if not read_only or _is_camera_report(data):
+                await upstream.send(data)
+
+    async def viser_to_browser() -> None:
+        async for frame in upstream:
+            if isinstance(frame, bytes):
+                await websocket.send_bytes(frame)
+
+    tasks = [asyncio.create_task(browser_to_viser()), asyncio.create_task(viser_to_browser())]
+    try:
+        await asyncio.wait(tasks, return_when=asyncio.FIRST_COMPLETED)
+    finally:
+        for task in tasks:
+            task.cancel()
+        for task in tasks:
+            with contextlib.suppress(
+                asyncio.CancelledError, WebSocketDisconnect, websockets.exceptions.ConnectionClosed, RuntimeError
+            ):
+                await task
+        await upstream.close()
+        with contextlib.suppress(RuntimeError, WebSocketDisconnect):
+            await websocket.close()

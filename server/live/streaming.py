@@ -1,0 +1,251 @@
+"""Stream one scene to browsers through its own viser server on the loopback interface.
+
+The geometry goes out once, as instanced batches (see :mod:`server.live.geometry`); every frame
+afterwards sends only the moving batches' position and orientation arrays, then flushes viser's
+outgoing window so the frame leaves at once instead of waiting for the next 1/60 s window.
+
+The viser server binds 127.0.0.1 on a free port that the operating system picks (port 0); the
+bound port is read back from the server. Participants never reach it directly: the web server
+proxies its websocket (see :mod:`server.live.proxy`).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import logging
+import threading
+import time
+from dataclasses import dataclass, field
+
+import mujoco
+import numpy as np
+
+from server.live.geometry import UNIT_MESHES, GeomBatch, quaternion_multiply, scene_batches
+
+
+_RICH_LOCK = threading.Lock()
+
+
+@contextlib.contextmanager
+def quiet_viser():
+    """Silence the banner and "Server stopped" lines that viser prints through rich's global
+    console (whatever ``verbose`` says), without touching ``sys.stdout``: redirecting it from
+    several session threads at once would leave it pointing at a discarded buffer."""
+    import rich
+
+    with _RICH_LOCK:
+        rich.reconfigure(file=io.StringIO())
+        try:
+            yield
+        finally:
+            rich.reconfigure()
+
+
+@dataclass
+class StreamStats:
+    """Wall time spent pushing frames, in [s] (the cost on the simulation thread)."""
+
+    frames: int = 0
+    total_s: float = 0.0
+    last_s: float = 0.0
+    samples: list[float] = field(default_factory=list)
+    keep_samples: bool = False
+
+    def add(self, seconds: float) -> None:
+        self.frames += 1
+        self.total_s += seconds
+        self.last_s = seconds
+        if self.keep_samples:
+            self.samples.append(seconds)
+
+    @property
+    def mean_ms(self) -> float:
+        return 1000.0 * self.total_s / self.frames if self.frames else 0.0
+
+
+class _MovingInstances:
+    """Every moving instance of a scene in one set of arrays, and each batch's slice of them."""
+
+    def __init__(self, batches: list[GeomBatch]) -> None:
+        self.geom_ids = np.concatenate([b.geom_ids for b in batches]) if batches else np.zeros(0, int)
+        self.body_ids = np.concatenate([b.body_ids for b in batches]) if batches else np.zeros(0, int)
+        self.offsets = np.concatenate([b.offsets for b in batches]) if batches else np.zeros(0)
+        self.local_wxyzs = np.concatenate([b.local_wxyzs for b in batches]) if batches else np.zeros((0, 4))
+        self.any_offset = bool(self.offsets.any())
+        bounds = np.cumsum([0] + [len(b) for b in batches])
+        self.slices = [slice(int(a), int(b)) for a, b in zip(bounds[:-1], bounds[1:])]
+
+
+class SceneStreamer:
+    """One viser server showing one MuJoCo scene.
+
+    Args:
+        model: The compiled scene.
+        data: Its state, read at :meth:`start` (static geometry) and at every :meth:`push`.
+        camera: Initial viewpoint as (position, look_at) in [m]; defaults to the model's camera
+            named ``overview`` when there is one.
+        host: Interface to bind; loopback by default and by design.
+    """
+
+    def __init__(
+        self,
+        model: mujoco.MjModel,
+        data: mujoco.MjData,
+        *,
+        camera: tuple[np.ndarray, np.ndarray] | None = None,
+        host: str = "127.0.0.1",
+    ) -> None:
+        self.model = model
+        self.data = data
+        self.host = host
+        self.batches: list[GeomBatch] = scene_batches(model)
+        self.dynamic = [b for b in self.batches if b.dynamic]
+        self.camera = camera or _overview_camera(model)
+        self.stats = StreamStats()
+        self._server = None
+        self._handles: list = []
+        self._dynamic_handles: list = []
+        self._moving = _MovingInstances([])
+        self._last_sent: list = []
+        self.port: int | None = None
+
+    # ---------------------------------------------------------------------------------------------
+
+    def start(self) -> int:
+        """Start the viser server, send the geometry, and return the bound port."""
+        import viser  # imported here: importing viser starts nothing, but it is heavy
+
+        with quiet_viser():
+            server = viser.ViserServer(host=self.host, port=0, verbose=False)
+        logging.getLogger("websockets").setLevel(logging.WARNING)
+        self._server = server
+        self.port = int(server.get_port())
+        server.gui.configure_theme(show_logo=False, show_share_button=False, dark_mode=False)
+        server.gui.main_panel.minimize()
+        self._set_camera()
+        self._add_geometry()
+        return self.port
+
+    def _set_camera(self) -> None:
+        position, look_at = self.camera
+        camera = self._server.initial_camera
+        camera.position = tuple(float(v) for v in position)
+        camera.look_at = tuple(float(v) for v in look_at)
+        camera.up = (0.0, 0.0, 1.0)
+
+    def rebind(self, model: mujoco.MjModel, data: mujoco.MjData) -> None:
+        """Show another scene on the same server (connected viewers stay connected)."""
+        self._remove_geometry()
+        self.model, self.data = model, data
+        self.batches = scene_batches(model)
+        self.dynamic = [b for b in self.batches if b.dynamic]
+        self.camera = _overview_camera(model)
+        if self._server is not None:
+            self._set_camera()
+            self._add_geometry()
+
+    def clear(self) -> None:
+        """Remove every geom from the view."""
+        self._remove_geometry()
+        self.batches, self.dynamic = [], []
+
+    def _add_geometry(self) -> None:
+        server = self._server
+        meshes = {kind: factory() for kind, factory in UNIT_MESHES.items()}
+        mujoco.mj_kinematics(self.model, self.data)
+        with server.atomic():
+            for batch in self.batches:
+                mesh = meshes[batch.kind]
+                handle = server.scene.add_batched_meshes_simple(
+                    batch.name,
+                    vertices=mesh.vertices,
+                    faces=mesh.faces,
+                    batched_wxyzs=batch.wxyzs(self.data).astype(np.float32),
+                    batched_positions=batch.positions(self.data).astype(np.float32),
+                    batched_scales=batch.scales,
+                    batched_colors=batch.colors,
+                    batched_opacities=batch.opacities if (batch.opacities < 1.0).any() else None,
+                    flat_shading=mesh.flat_shading,
+                    lod="off",
+                    cast_shadow=batch.dynamic,
+                    receive_shadow=True,
+                )
+                self._handles.append(handle)
+        self._dynamic_handles = [h for h, b in zip(self._handles, self.batches) if b.dynamic]
+        self._moving = _MovingInstances(self.dynamic)
+        self._last_sent = [None] * len(self._dynamic_handles)
+        server.flush()
+
+    def _remove_geometry(self) -> None:
+        for handle in self._handles:
+            handle.remove()
+        self._handles, self._dynamic_handles = [], []
+        self._moving = _MovingInstances([])
+        self._last_sent = []
+
+    def push(self) -> float:
+        """Send the moving batches' current poses; returns the wall time it took in [s].
+
+        The poses of every moving instance are computed in one vectorised pass; a batch whose poses
+        did not change since the last frame (objects at rest, an arm standing still) sends nothing.
+        """
+        if self._server is None:
+            return 0.0
+        started = time.perf_counter()
+        data = self.data
+        moving = self._moving
+        positions = data.geom_xpos[moving.geom_ids]
+        if moving.any_offset:
+            positions = positions + moving.offsets[:, None] * data.geom_xmat[moving.geom_ids][:, 2::3]
+        positions = positions.astype(np.float32)
+        wxyzs = quaternion_multiply(data.xquat[moving.body_ids], moving.local_wxyzs).astype(np.float32)
+        changed = []
+        for index, (rows, last) in enumerate(zip(moving.slices, self._last_sent)):
+            p, q = positions[rows], wxyzs[rows]
+            if last is not None and np.array_equal(p, last[0]) and np.array_equal(q, last[1]):
+                continue
+            changed.append((index, p, q))
+        if changed:
+            with self._server.atomic():
+                for index, p, q in changed:
+                    handle = self._dynamic_handles[index]
+                    handle.batched_positions = p
+                    handle.batched_wxyzs = q
+            self._server.flush()
+            for index, p, q in changed:
+                self._last_sent[index] = (p, q)
+        elapsed = time.perf_counter() - started
+        self.stats.add(elapsed)
+        return elapsed
+
+    def client_count(self) -> int:
+        return 0 if self._server is None else len(self._server.get_clients())
+
+    def stop(self) -> None:
+        """Stop the viser server (idempotent)."""
+        server, self._server = self._server, None
+        if server is not None:
+            with quiet_viser():
+                server.stop()
+
+    @property
+    def running(self) -> bool:
+        return self._server is not None
+
+
+#: Where the live view looks: the middle of the robot's workspace on the table, in [m].
+WORKSPACE_CENTRE = np.array([0.3, 0.0, 0.1])
+#: Distance of the live view's camera from :data:`WORKSPACE_CENTRE`, in [m].
+VIEW_DISTANCE_M = 1.7
+
+
+def _overview_camera(model: mujoco.MjModel) -> tuple[np.ndarray, np.ndarray]:
+    """(position, look_at): the workspace seen from the direction of the model's ``overview``
+    camera (or from the front right), :data:`VIEW_DISTANCE_M` away."""
+    try:
+        direction = np.array(model.cam_pos[model.camera("overview").id], dtype=float) - WORKSPACE_CENTRE
+    except KeyError:
+        direction = np.array([1.6, -1.2, 1.0])
+    direction /= np.linalg.norm(direction)
+    return WORKSPACE_CENTRE + VIEW_DISTANCE_M * direction, WORKSPACE_CENTRE.copy()

@@ -1,0 +1,403 @@
+"""A live session in its own process, behind the same interface as :class:`LiveSession`.
+
+Python runs one thread at a time per process. A session costs about 0.13 of a core (100 ticks of
+physics, 50 pose frames and their serialisation per second), so six or seven sessions saturate one
+interpreter, and past that every tick waits for the lock and misses its deadline. In a process of
+its own each session has its own interpreter: its simulation thread competes only with its own
+viser server, and the operating system spreads the sessions over the cores.
+
+:class:`SessionProcess` is the web server's handle on such a session. Its child process runs a
+:class:`LiveSession` (simulation thread and viser server on 127.0.0.1) and talks to the handle over
+one pipe:
+
+* handle → child: input samples (fire and forget, about 30 a second), method calls with a reply
+  (``load``, ``start_trial``, ...), delivery confirmations, stop;
+* child → handle: the HUD snapshot and the counters ten times a second, call replies (with a
+  fresh snapshot), and each finished trial (tick log included), which the handle passes to
+  ``on_trial_end`` on its executor and then confirms, so the HUD says "saved" only once the web
+  server has stored it.
+
+Children are forked from a *forkserver* started before the web server's threads, with the heavy
+modules (MuJoCo, viser, the maps) preloaded, so a new session starts in a fraction of a second.
+"""
+
+from __future__ import annotations
+
+import collections
+import itertools
+import multiprocessing
+import threading
+import time
+from collections.abc import Callable
+from concurrent.futures import Executor, Future, ThreadPoolExecutor
+from typing import Any
+
+from server.control.loop import Command
+from server.live.input import InputSample
+from server.live.session import (
+    LiveSession,
+    LiveSessionError,
+    SceneInfo,
+    StreamStats,
+    TimingStats,
+    TrialResult,
+    TrialSpec,
+)
+
+PRELOAD = ["server.live.session", "server.live.worker", "viser", "mujoco", "models"]
+PUBLISH_INTERVAL_S = 0.1
+CALL_TIMEOUT_S = 120.0
+
+_context_lock = threading.Lock()
+_context: Any = None
+
+
+def process_context():
+    """The multiprocessing context the sessions are started from (a preloaded forkserver)."""
+    global _context
+    with _context_lock:
+        if _context is None:
+            context = multiprocessing.get_context("forkserver")
+            context.set_forkserver_preload(PRELOAD)
+            _context = context
+        return _context
+
+
+# ---- the child process ---------------------------------------------------------------------------
+
+
+def _child_main(conn, session_id: str, options: dict[str, Any]) -> None:
+    send_lock = threading.Lock()
+
+    def send(message: tuple) -> None:
+        with send_lock:
+            conn.send(message)
+
+    results = ThreadPoolExecutor(max_workers=1, thread_name_prefix="live-results")
+    session = LiveSession(
+        session_id, on_trial_end=lambda result: send(("trial_end", result)), executor=results,
+        confirm_delivery=True, **options,
+    )
+    session.start()
+    stop = threading.Event()
+
+    def publish() -> None:
+        while not stop.wait(PUBLISH_INTERVAL_S):
+            counters = session.counters()
+            counters.pop("latencies_s")  # large, and only benchmarks read it (through a call)
+            try:
+                send(("state", session.snapshot(), counters))
+            except (OSError, EOFError, BrokenPipeError):
+                return
+
+    threading.Thread(target=publish, name="live-publish", daemon=True).start()
+    try:
+        while True:
+            try:
+                message = conn.recv()
+            except (EOFError, OSError):
+                break
+            kind = message[0]
+            if kind == "input":
+                _, axes, gripper, mode, reset, start, received_at = message
+                session.input.submit(
+                    Command(axes=axes, gripper=gripper, mode=mode, reset=reset, start=start), received_at=received_at
+                )
+            elif kind == "call":
+                _, call_id, name, args, kwargs = message
+                try:
+                    value, ok = getattr(session, name)(*args, **kwargs), True
+                except Exception as exc:  # noqa: BLE001 - sent back and raised in the handle
+                    value, ok = exc, False
+                send(("reply", call_id, ok, value, session.snapshot()))
+            elif kind == "delivered":
+                _, number, saved = message
+                session.mark_delivered(number, saved=saved)
+            elif kind == "stop":
+                break
+    finally:
+        stop.set()
+        session.stop()
+        results.shutdown(wait=True)  # interrupted trials still go out
+        try:
+            send(("stopped",))
+        except (OSError, EOFError, BrokenPipeError):
+            pass
+        conn.close()
+
+
+# ---- the handle in the web server ----------------------------------------------------------------
+
+
+class RemoteInput:
+    """The handle's side of the input channel: forwards samples to the child, and answers
+    :meth:`sample` locally (what was last sent, and how long ago)."""
+
+    def __init__(self, owner: SessionProcess, watchdog_s: float) -> None:
+        self._owner = owner
+        self.watchdog_s = watchdog_s
+        self._latest = Command()
+        self._received_at: float | None = None
+
+    def submit(self, command: Command, *, received_at: float | None = None) -> None:
+        now = time.monotonic() if received_at is None else received_at
+        self._latest, self._received_at = command, now
+        self._owner._send(("input", command.axes, command.gripper, bool(command.mode), bool(command.reset),
+                           bool(command.start), now))
+
+    def clear(self) -> None:
+        self._latest, self._received_at = Command(gripper=self._latest.gripper), None
+
+    def sample(self, now: float | None = None) -> InputSample:
+        now = time.monotonic() if now is None else now
+        latest, received = self._latest, self._received_at
+        age = None if received is None else now - received
+        return InputSample(axes=latest.axes, trigger=latest.gripper, mode=bool(latest.mode), reset=bool(latest.reset),
+                           start=bool(latest.start), age_s=age, watchdog=age is None or age > self.watchdog_s)
+
+    @property
+    def watchdog_trips(self) -> int:
+        return int(self._owner._counters.get("watchdog_trips", 0))
+
+    @property
+    def messages(self) -> int:
+        return int(self._owner._counters.get("messages", 0))
+
+
+class SessionProcess:
+    """A :class:`LiveSession` in a child process; same methods, same arguments.
+
+    Args:
+        session_id: Unique id.
+        on_trial_end: Called with each :class:`TrialResult` on ``executor`` (in this process).
+        executor: Where ``on_trial_end`` runs; a private one-thread pool when None.
+        **options: :class:`LiveSession` options (``rate_hz``, ``stream_every``, ``watchdog_s``,
+            ``interrupt_after_s``, ``stream``, ``max_catch_up``, ``start_button``).
+    """
+
+    def __init__(
+        self,
+        session_id: str,
+        *,
+        on_trial_end: Callable[[TrialResult], None] | None = None,
+        executor: Executor | None = None,
+        **options: Any,
+    ) -> None:
+        self.session_id = session_id
+        self.on_trial_end = on_trial_end
+        self._own_executor = executor is None
+        self.executor = executor or ThreadPoolExecutor(max_workers=1, thread_name_prefix="live-results")
+        self.options = options
+        self.rate_hz = float(options.get("rate_hz", 100.0))
+        self.tick_s = 1.0 / self.rate_hz
+        self.stream_every = int(options.get("stream_every", 3))
+        self.input = RemoteInput(self, float(options.get("watchdog_s", 0.1)))
+        self.viewer_port: int | None = None
+        self._local_error: str | None = None
+        self._spec: TrialSpec | None = None
+        self._scene_info: SceneInfo | None = None
+        self._snapshot: dict[str, Any] = {"state": "idle"}
+        self._counters: dict[str, Any] = {}
+        self._connections = 0
+        self._send_lock = threading.Lock()
+        self._calls: dict[int, Future] = {}
+        self._call_ids = itertools.count()
+        self._process = None
+        self._conn = None
+        self._reader: threading.Thread | None = None
+        self._stopped = threading.Event()
+
+    # ---- lifecycle -------------------------------------------------------------------------------
+
+    def start(self) -> None:
+        if self._process is not None:
+            return
+        context = process_context()
+        parent, child = context.Pipe(duplex=True)
+        self._conn = parent
+        self._process = context.Process(
+            target=_child_main, args=(child, self.session_id, self.options), name=f"live-{self.session_id[:12]}",
+            daemon=True,
+        )
+        self._process.start()
+        child.close()
+        self._reader = threading.Thread(target=self._read, name=f"live-pipe-{self.session_id[:8]}", daemon=True)
+        self._reader.start()
+
+    def stop(self, timeout_s: float = 10.0) -> None:
+        """Stop the child (a running trial is interrupted and still delivered), then wait for it."""
+        if self._process is None:
+            return
+        try:
+            self._send(("stop",))
+        except LiveSessionError:
+            pass
+        self._stopped.wait(timeout_s)
+        if self._reader is not None:
+            self._reader.join(timeout_s)
+        self._process.join(timeout_s)
+        if self._process.is_alive():
+            self._process.kill()
+        self._process = None
+        if self._own_executor:
+            self.executor.shutdown(wait=True)
+
+    @property
+    def alive(self) -> bool:
+        return self._process is not None and self._process.is_alive()
+
+    # ---- the pipe --------------------------------------------------------------------------------
+
+    def _send(self, message: tuple) -> None:
+        if self._conn is None:
+            raise LiveSessionError(f"session {self.session_id!r} is not running")
+        try:
+            with self._send_lock:
+                self._conn.send(message)
+        except (OSError, BrokenPipeError) as exc:
+            raise LiveSessionError(f"session {self.session_id!r} has stopped: {exc}") from None
+
+    def _call(self, name: str, *args: Any, timeout_s: float = CALL_TIMEOUT_S, **kwargs: Any) -> Any:
+        call_id = next(self._call_ids)
+        future: Future = Future()
+        self._calls[call_id] = future
+        self._send(("call", call_id, name, args, kwargs))
+        try:
+            ok, value = future.result(timeout_s)
+        finally:
+            self._calls.pop(call_id, None)
+        if not ok:
+            raise value
+        return value
+
+    def _read(self) -> None:
+        conn = self._conn
+        while True:
+            try:
+                message = conn.recv()
+            except (EOFError, OSError):
+                break
+            kind = message[0]
+            if kind == "state":
+                self._snapshot, self._counters = message[1], message[2]
+            elif kind == "reply":
+                _, call_id, ok, value, snapshot = message
+                self._snapshot = snapshot
+                future = self._calls.get(call_id)
+                if future is not None:
+                    future.set_result((ok, value))
+            elif kind == "trial_end":
+                self.executor.submit(self._deliver, message[1])
+            elif kind == "stopped":
+                break
+        self._stopped.set()
+        for future in list(self._calls.values()):
+            if not future.done():
+                future.set_result((False, LiveSessionError(f"session {self.session_id!r} has stopped")))
+
+    def _deliver(self, result: TrialResult) -> None:
+        saved = True
+        try:
+            if self.on_trial_end is not None:
+                self.on_trial_end(result)
+        except Exception as exc:  # noqa: BLE001 - reported on the HUD and the dashboard
+            saved = False
+            self._local_error = f"saving trial {result.key!r} failed: {exc!r}"
+        try:
+            self._send(("delivered", result.number, saved))
+        except LiveSessionError:
+            pass
+
+    # ---- the LiveSession interface ---------------------------------------------------------------
+
+    def load(self, spec: TrialSpec) -> None:
+        self._call("load", spec)
+        self._spec = spec
+        described = self._call("describe")
+        self.viewer_port, self._scene_info = described["viewer_port"], described["scene_info"]
+
+    def unload(self) -> None:
+        self._call("unload")
+        self._spec = None
+        self._scene_info = None
+
+    @property
+    def spec(self) -> TrialSpec | None:
+        return self._spec
+
+    @property
+    def last_error(self) -> str | None:
+        return self._local_error or self._counters.get("last_error")
+
+    def scene_info(self) -> SceneInfo | None:
+        return self._scene_info
+
+    def connect(self) -> None:
+        self._connections += 1
+        self.input.clear()
+        self._call("connect")
+
+    def disconnect(self) -> None:
+        self._connections = max(0, self._connections - 1)
+        if self._connections == 0:
+            self.input.clear()
+        try:
+            self._call("disconnect")
+        except LiveSessionError:
+            pass
+
+    @property
+    def connected(self) -> bool:
+        return self._connections > 0
+
+    def start_trial(self) -> None:
+        self._call("start_trial")
+
+    def end_trial(self) -> None:
+        self._call("end_trial")
+
+    def abort_trial(self) -> None:
+        self._call("abort_trial")
+
+    def reset_episode(self) -> None:
+        self._call("reset_episode")
+
+    def interrupt_trial(self, why: str) -> bool:
+        try:
+            return bool(self._call("interrupt_trial", why))
+        except LiveSessionError:
+            return False
+
+    def snapshot(self) -> dict[str, Any]:
+        return dict(self._snapshot)
+
+    def arm_q(self):
+        return self._call("arm_q")
+
+    def counters(self) -> dict[str, Any]:
+        """Fresh counters from the child (one round trip)."""
+        return self._call("counters")
+
+    def viewer_clients(self) -> int:
+        return int(self._counters.get("viewer_clients", 0))
+
+    def stream_stats(self) -> StreamStats:
+        stats = StreamStats()
+        stats.frames = int(self._counters.get("stream_frames", 0))
+        stats.total_s = float(self._counters.get("stream_total_s", 0.0))
+        return stats
+
+    @property
+    def timing(self) -> TimingStats:
+        timing = TimingStats()
+        timing.ticks = int(self._counters.get("ticks", 0))
+        timing.missed = int(self._counters.get("missed", 0))
+        timing.skipped = int(self._counters.get("skipped", 0))
+        return timing
+
+    @property
+    def latencies(self) -> collections.deque:
+        return collections.deque(self._counters.get("latencies_s", ()), maxlen=1000)
+
+    def real_time_factor(self) -> float:
+        return float(self._counters.get("real_time_factor", float("nan")))

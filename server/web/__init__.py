@@ -1,0 +1,60 @@
+"""The participant web experience and the experimenter dashboard.
+
+Two calls plug it into the application factory:
+
+* :func:`include_web` adds the routers (participant pages under ``/p/<token>``, the dashboard under
+  ``/dashboard``, static files under ``/static/web``);
+* :func:`web_lifespan`, entered inside the app's lifespan, starts the live-session manager and
+  stops it (interrupting and saving any running trial) when the app shuts down.
+
+Both read ``app.state.settings`` and ``app.state.session_factory``.
+"""
+
+from __future__ import annotations
+
+import contextlib
+from collections.abc import AsyncIterator
+
+from fastapi import FastAPI
+from starlette.concurrency import run_in_threadpool
+
+#: Live sessions one server holds at once (each a scene, a 100 Hz thread and a viser server).
+DEFAULT_MAX_SESSIONS = 8
+
+
+def include_web(app: FastAPI) -> None:
+    """Add the participant and dashboard routers to ``app``."""
+    from server.web import dashboard, participant
+
+    app.include_router(participant.router)
+    app.include_router(dashboard.router)
+
+
+@contextlib.asynccontextmanager
+async def web_lifespan(app: FastAPI, *, max_sessions: int | None = None) -> AsyncIterator[None]:
+    """Run the live-session manager for the app's lifetime (``app.state.live``, ``app.state.web``).
+
+    Args:
+        max_sessions: Session slots; defaults to ``app.state.max_live_sessions`` when set, else
+            :data:`DEFAULT_MAX_SESSIONS`.
+
+    Each session runs in a process of its own (``app.state.live_isolation = "thread"`` keeps them
+    in the server's process, which holds fewer sessions at 100 Hz).
+    """
+    from server.live.manager import SessionManager
+    from server.web.runtime import WebRuntime
+
+    if max_sessions is None:
+        max_sessions = int(getattr(app.state, "max_live_sessions", DEFAULT_MAX_SESSIONS))
+    isolation = getattr(app.state, "live_isolation", "process")
+    manager = SessionManager(max_sessions=max_sessions, isolation=isolation)
+    manager.start()
+    app.state.live = manager
+    app.state.web = WebRuntime(app.state.settings, app.state.session_factory, manager)
+    try:
+        yield
+    finally:
+        await run_in_threadpool(manager.stop)
+
+
+__all__ = ["DEFAULT_MAX_SESSIONS", "include_web", "web_lifespan"]

@@ -1,0 +1,480 @@
+"""The participant's pages, input websocket and scene viewer, all under ``/p/<token>``.
+
+``GET /p/<token>`` always shows the participant's first unfinished step (consent, instructions, a
+trial, a survey, or the final page), so reopening the link after a crash or a closed tab resumes
+where they were, and no step can be skipped or redone: the forms post to the step's own route, and
+the run services refuse anything but the next step.
+
+A trial page holds the scene (viser's client, served under ``/p/<token>/viewer/`` and proxied to the
+session's loopback-only viser server) and streams the controller over ``/p/<token>/input``:
+
+* browser → server: :class:`~server.live.input.InputMessage` JSON, validated, size-capped and
+  rate-limited; the ``Origin`` header must be this server's;
+* server → browser: ``{"type": "status", "status": {...}}`` about ten times a second (time left,
+  mode label, subtasks, the trial's state and how it ended), with neutral labels only.
+
+Every route answers an unknown token with the same 404, so a token reaches only its own pages.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import json
+import logging
+import math
+import time
+from typing import Any
+from urllib.parse import parse_qs
+
+from fastapi import APIRouter, Request, WebSocket
+from fastapi.responses import RedirectResponse, Response
+from starlette.concurrency import run_in_threadpool
+from starlette.websockets import WebSocketDisconnect, WebSocketState
+
+from server.errors import TeleopStudyError
+from server.live.input import InputRejected, RateLimiter, parse_input
+from server.live.manager import SessionLimitError
+from server.live.proxy import relay_viewer, viewer_html
+from server.control.loop import Command
+from server.protocols import SurveyAnswerError, get_instrument
+from server.protocols.instruments import TLX_SUBSCALES
+from server.services import runs
+from server.services.errors import ConflictError, NotFoundError
+from server.sim.tasks import get_task
+from server.storage.models import Participant
+from server.web import flow
+from server.web.rendering import VIEWER_CSP, origin_allowed, render, static_response
+from server.web.runtime import WebRuntime
+
+log = logging.getLogger(__name__)
+
+MAX_FORM_BYTES = 64 * 1024
+STATUS_INTERVAL_S = 0.1
+#: Close an input connection that sends this many messages above the rate limit.
+MAX_DROPPED = 600
+
+router = APIRouter(include_in_schema=False)
+
+
+def _runtime(request_or_socket) -> WebRuntime:
+    return request_or_socket.app.state.web
+
+
+def _base(token: str) -> str:
+    return f"/p/{token}"
+
+
+def _not_found() -> Response:
+    return render(
+        "message.html", status_code=404, title="Study", heading="This link is not valid",
+        message="Please check that you copied the whole link you were given.",
+    )
+
+
+def _load(runtime: WebRuntime, token: str) -> tuple[Any, flow.ParticipantView] | None:
+    db = runtime.session_factory()
+    try:
+        participant = flow.resolve_participant(db, token)
+    except NotFoundError:
+        db.close()
+        return None
+    return db, flow.participant_view(db, participant)
+
+
+def _common(view: flow.ParticipantView, token: str) -> dict[str, Any]:
+    return {
+        "title": view.protocol.title,
+        "step_number": view.step_number,
+        "total": view.total,
+        "base": _base(token),
+    }
+
+
+# ---- pages ---------------------------------------------------------------------------------------
+
+
+@router.get("/favicon.ico")
+def favicon() -> Response:
+    return Response(status_code=204)
+
+
+@router.get("/static/web/{name}")
+def static_file(name: str) -> Response:
+    return static_response(name)
+
+
+@router.get("/p/{token}")
+def participant_page(token: str, request: Request) -> Response:
+    """The participant's first unfinished step."""
+    runtime = _runtime(request)
+    loaded = _load(runtime, token)
+    if loaded is None:
+        return _not_found()
+    db, view = loaded
+    try:
+        if view.participant.status == "withdrawn":
+            return render("message.html", title=view.protocol.title, heading="Thank you",
+                          message="Your participation has ended. You can close this page.")
+        runs.touch(db, view.participant)
+        return _render_step(view, token)
+    finally:
+        db.close()
+
+
+def _render_step(view: flow.ParticipantView, token: str, **extra) -> Response:
+    step = view.step
+    common = _common(view, token)
+    if step is None:
+        return render("done.html", completion_url=view.protocol.completion_url, **common)
+    if step.kind == "consent":
+        return render("consent.html", consent=view.protocol.consent,
+                      idempotency_key=flow.new_idempotency_key(), error=extra.get("error"), **common)
+    if step.kind == "instructions":
+        return render("instructions.html", instructions=view.protocol.instructions,
+                      idempotency_key=flow.new_idempotency_key(), **common)
+    if step.kind == "survey":
+        return _render_survey(view, token, **extra)
+    return _render_trial(view, token)
+
+
+def _render_trial(view: flow.ParticipantView, token: str) -> Response:
+    step = view.step
+    task = get_task(step.task)
+    block = view.block()
+    limit = float(step.time_limit_s or task.time_limit_s)
+    minutes, seconds = divmod(int(math.ceil(limit)), 60)
+    return render(
+        "trial.html",
+        heading=view.trial_heading(),
+        task_description=task.description,
+        block_instructions=block.instructions if block is not None and view.first_of_block() else "",
+        time_limit=f"{minutes}:{seconds:02d}",
+        subtasks=list(task.subtask_names),
+        multi_mode=bool(step.n_modes and step.n_modes > 1),
+        allow_reset=bool(step.allow_reset) if step.allow_reset is not None else True,
+        input_url=f"{_base(token)}/input",
+        viewer_url=f"{_base(token)}/viewer/?hideViserLogo",
+        **_common(view, token),
+    )
+
+
+def _render_survey(view: flow.ParticipantView, token: str, *, values=None, errors=(), missing=(), status_code=200):
+    step = view.step
+    instrument = get_instrument(step.instrument)
+    titles = {item.name: item.label + " demand" if item.name in ("mental", "physical", "temporal") else item.label
+              for item in instrument.items}
+    return render(
+        "survey.html",
+        status_code=status_code,
+        instrument=instrument,
+        kind="tlx" if instrument.name.startswith("nasa_tlx") else "likert",
+        label=step.label or "",
+        step_key=step.key,
+        idempotency_key=flow.new_idempotency_key(),
+        values=dict(values or {}),
+        errors=list(errors),
+        missing=set(missing),
+        subscale_titles={name: titles.get(name, name) for name in TLX_SUBSCALES},
+        **_common(view, token),
+    )
+
+
+async def _form(request: Request) -> dict[str, str]:
+    body = await request.body()
+    if len(body) > MAX_FORM_BYTES:
+        return {}
+    parsed = parse_qs(body.decode("utf-8", errors="replace"), keep_blank_values=True, max_num_fields=200)
+    return {key: values[-1] for key, values in parsed.items()}
+
+
+def _redirect(token: str) -> Response:
+    return RedirectResponse(_base(token), status_code=303)
+
+
+def _check_post(request: Request) -> Response | None:
+    if not origin_allowed(request, _runtime(request).settings.public_base_url):
+        return Response("cross-origin form posts are refused", status_code=403)
+    return None
+
+
+@router.post("/p/{token}/consent")
+async def post_consent(token: str, request: Request) -> Response:
+    return await _post_page_step(token, request, "consent")
+
+
+@router.post("/p/{token}/instructions")
+async def post_instructions(token: str, request: Request) -> Response:
+    return await _post_page_step(token, request, "instructions")
+
+
+async def _post_page_step(token: str, request: Request, kind: str) -> Response:
+    refused = _check_post(request)
+    if refused is not None:
+        return refused
+    form = await _form(request)
+    runtime = _runtime(request)
+
+    def handle() -> Response:
+        loaded = _load(runtime, token)
+        if loaded is None:
+            return _not_found()
+        db, view = loaded
+        try:
+            step = view.step
+            if step is None or step.kind != kind or form.get("step") != step.key:
+                return _redirect(token)  # a stale or repeated form: show the current step
+            if kind == "consent" and form.get("agree") != "yes":
+                return _render_step(view, token, error="Please tick the box to confirm that you agree.")
+            key = form.get("idempotency_key") or flow.new_idempotency_key()
+            try:
+                runs.complete_step(db, view.participant, step.key, idempotency_key=key)
+            except (ConflictError, NotFoundError):
+                pass  # already done by a double submit, or not next: the redirect shows the truth
+            return _redirect(token)
+        finally:
+            db.close()
+
+    return await run_in_threadpool(handle)
+
+
+@router.post("/p/{token}/survey")
+async def post_survey(token: str, request: Request) -> Response:
+    refused = _check_post(request)
+    if refused is not None:
+        return refused
+    form = await _form(request)
+    runtime = _runtime(request)
+
+    def handle() -> Response:
+        loaded = _load(runtime, token)
+        if loaded is None:
+            return _not_found()
+        db, view = loaded
+        try:
+            step = view.step
+            if step is None or step.kind != "survey" or form.get("step") != step.key:
+                return _redirect(token)
+            instrument = get_instrument(step.instrument)
+            values: dict[str, float] = {}
+            errors: list[str] = []
+            missing: list[str] = []
+            for name in instrument.item_names:
+                raw = form.get(name, "").strip()
+                if raw == "":
+                    missing.append(name)
+                    continue
+                try:
+                    value = float(raw)
+                except ValueError:
+                    missing.append(name)
+                    continue
+                values[name] = int(value) if value.is_integer() else value
+            if missing:
+                errors.append(f"{len(missing)} question(s) are not answered yet (highlighted below).")
+                return _render_survey(view, token, values=values, errors=errors, missing=missing, status_code=422)
+            try:
+                runs.submit_survey(db, view.participant, step.key, values,
+                                   idempotency_key=form.get("idempotency_key") or flow.new_idempotency_key())
+            except SurveyAnswerError as exc:
+                return _render_survey(view, token, values=values, errors=[str(exc)], status_code=422)
+            except (ConflictError, NotFoundError):
+                pass
+            return _redirect(token)
+        finally:
+            db.close()
+
+    return await run_in_threadpool(handle)
+
+
+# ---- the scene viewer ----------------------------------------------------------------------------
+
+
+@router.get("/p/{token}/viewer")
+def viewer_redirect(token: str) -> Response:
+    return RedirectResponse(f"{_base(token)}/viewer/", status_code=307)
+
+
+@router.get("/p/{token}/viewer/")
+def viewer_page(token: str, request: Request) -> Response:
+    runtime = _runtime(request)
+    loaded = _load(runtime, token)
+    if loaded is None:
+        return _not_found()
+    loaded[0].close()
+    return viewer_response(request)
+
+
+def viewer_response(request: Request) -> Response:
+    """viser's client page (gzipped when the browser accepts it)."""
+    raw, gzipped = viewer_html()
+    headers = {
+        "Content-Security-Policy": VIEWER_CSP,
+        "X-Content-Type-Options": "nosniff",
+        "Referrer-Policy": "same-origin",
+        "Cache-Control": "private, max-age=3600",
+    }
+    if "gzip" in request.headers.get("accept-encoding", ""):
+        return Response(gzipped, media_type="text/html; charset=utf-8", headers={**headers, "Content-Encoding": "gzip"})
+    return Response(raw, media_type="text/html; charset=utf-8", headers=headers)
+
+
+async def _participant_for_socket(websocket: WebSocket, token: str) -> Participant | None:
+    runtime = _runtime(websocket)
+    if not origin_allowed(websocket, runtime.settings.public_base_url):
+        await websocket.close(code=1008, reason="origin not allowed")
+        return None
+
+    def resolve() -> Participant | None:
+        with runtime.session_factory() as db:
+            try:
+                return flow.resolve_participant(db, token)
+            except NotFoundError:
+                return None
+
+    participant = await run_in_threadpool(resolve)
+    if participant is None or participant.status == "withdrawn":
+        await websocket.close(code=1008, reason="unknown participant link")
+        return None
+    return participant
+
+
+@router.websocket("/p/{token}/viewer")
+async def viewer_socket(websocket: WebSocket, token: str) -> None:
+    participant = await _participant_for_socket(websocket, token)
+    if participant is None:
+        return
+    runtime = _runtime(websocket)
+    try:
+        binding = await runtime.ensure_session(participant)
+    except (LookupError, SessionLimitError, TeleopStudyError):
+        await websocket.close(code=1013, reason="no scene to show")
+        return
+    port = binding.session.viewer_port
+    if port is None:
+        await websocket.close(code=1013, reason="no scene to show")
+        return
+    await relay_viewer(websocket, port)
+
+
+# ---- the input channel ---------------------------------------------------------------------------
+
+
+@router.websocket("/p/{token}/input")
+async def input_socket(websocket: WebSocket, token: str) -> None:
+    participant = await _participant_for_socket(websocket, token)
+    if participant is None:
+        return
+    runtime = _runtime(websocket)
+    try:
+        binding = await runtime.ensure_session(participant)
+    except LookupError:
+        await websocket.accept()
+        await websocket.close(code=4004, reason="the next step is not a trial")
+        return
+    except SessionLimitError as exc:
+        await websocket.accept()
+        await websocket.send_text(json.dumps({"type": "error", "message": f"The server is busy: {exc}."}))
+        await websocket.close(code=1013)
+        return
+    except TeleopStudyError as exc:  # the trial cannot be set up (a missing checkpoint, ...)
+        log.error("cannot prepare the live session of participant %s: %s", participant.code, exc)
+        await websocket.accept()
+        await websocket.send_text(json.dumps(
+            {"type": "error", "message": "This trial cannot start; please tell the experimenter."}))
+        await websocket.close(code=1011)
+        return
+    await websocket.accept()
+    session = binding.session
+
+    # One browser window drives a participant's session: a new one takes over, and what was
+    # running in the old one is interrupted (it is kept, flagged and repeated).
+    previous = binding.socket
+    binding.socket = websocket
+    session.connect()
+    if session.interrupt_trial("disconnect"):
+        binding = await runtime.ensure_session(participant)  # a fresh attempt at the same step
+    if previous is not None and previous.client_state == WebSocketState.CONNECTED:
+        with contextlib.suppress(Exception):
+            await previous.close(code=4001, reason="opened in another window")
+    visit_id = await run_in_threadpool(runtime.open_visit, participant.id)
+    binding.visit_id = visit_id
+
+    sender = asyncio.create_task(_send_status(websocket, runtime, binding))
+    limiter = RateLimiter(rate_hz=120.0, burst=40.0)
+    held_start = False
+    try:
+        while True:
+            message = await websocket.receive()
+            if message["type"] == "websocket.disconnect":
+                break
+            raw = message.get("text")
+            if raw is None:
+                raw = message.get("bytes") or b""
+            received_at = time.monotonic()
+            if not limiter.allow():
+                if limiter.dropped > MAX_DROPPED:
+                    await websocket.close(code=1008, reason="too many messages")
+                    break
+                continue
+            try:
+                parsed = parse_input(raw)
+            except InputRejected as exc:
+                await websocket.send_text(json.dumps({"type": "rejected", "reason": str(exc)}))
+                continue
+            command = parsed.command()
+            session.input.submit(
+                Command(axes=command.axes, gripper=command.gripper, mode=command.mode, reset=command.reset),
+                received_at=received_at,
+            )
+            if command.start and not held_start:
+                await _start_or_finish(runtime, binding)
+            held_start = command.start
+    except WebSocketDisconnect:
+        pass
+    finally:
+        sender.cancel()
+        with contextlib.suppress(asyncio.CancelledError, Exception):
+            await sender
+        if binding.socket is websocket:
+            binding.socket = None
+        session.disconnect()
+        with contextlib.suppress(Exception):
+            await run_in_threadpool(runtime.close_visit, visit_id)
+
+
+async def _start_or_finish(runtime: WebRuntime, binding) -> None:
+    state = binding.session.snapshot().get("state")
+    try:
+        if state == "ready":
+            await runtime.begin_trial(binding)
+        elif state == "running":
+            binding.session.end_trial()
+    except TeleopStudyError as exc:
+        log.warning("start/finish refused: %s", exc)
+
+
+def participant_status(snapshot: dict[str, Any], input_lost: bool) -> dict[str, Any]:
+    """What the HUD may see of a session's snapshot: neutral labels and progress only."""
+    allowed = ("state", "label", "connected", "time_left_s", "time_limit_s", "mode", "n_modes",
+               "mode_label", "subtasks", "allow_reset", "key")
+    status = {key: snapshot[key] for key in allowed if key in snapshot}
+    last_end = snapshot.get("last_end")
+    if last_end is not None and last_end.get("key") == snapshot.get("key"):
+        status["last_end"] = {key: last_end.get(key) for key in
+                              ("key", "reason", "interrupted", "interruption", "success", "saved", "error")}
+    status["input_lost"] = input_lost
+    return status
+
+
+async def _send_status(websocket: WebSocket, runtime: WebRuntime, binding) -> None:
+    last = None
+    while True:
+        snapshot = binding.session.snapshot()
+        sample = binding.session.input.sample()
+        status = participant_status(snapshot, input_lost=bool(sample.watchdog and sample.age_s is not None))
+        text = json.dumps({"type": "status", "status": status})
+        if text != last:
+            await websocket.send_text(text)
+            last = text
+        await asyncio.sleep(STATUS_INTERVAL_S)

@@ -1,0 +1,127 @@
+"""Templates, static files and the security headers of the web pages.
+
+Templates are Jinja2 with autoescaping; the static files (JS, CSS) are a fixed list served from
+memory with a content hash in their URL, so browsers cache them until they change.
+"""
+
+from __future__ import annotations
+
+import functools
+import hashlib
+import re
+from importlib import resources
+
+from fastapi import HTTPException, Request, Response
+from fastapi.responses import HTMLResponse
+from markupsafe import Markup, escape
+
+STATIC_FILES = {
+    "style.css": "text/css; charset=utf-8",
+    "controller.js": "text/javascript; charset=utf-8",
+    "trial.js": "text/javascript; charset=utf-8",
+    "instructions.js": "text/javascript; charset=utf-8",
+    "survey.js": "text/javascript; charset=utf-8",
+    "dashboard.js": "text/javascript; charset=utf-8",
+    "live.js": "text/javascript; charset=utf-8",
+}
+STATIC_PREFIX = "/static/web"
+
+#: Participant and dashboard pages: no third-party anything; the scene iframe is same-origin.
+PAGE_CSP = (
+    "default-src 'self'; script-src 'self'; style-src 'self' 'unsafe-inline'; img-src 'self' data:; "
+    "connect-src 'self'; frame-src 'self'; frame-ancestors 'none'; form-action 'self'; "
+    "base-uri 'none'; object-src 'none'"
+)
+#: viser's client is one HTML file with inline scripts, a WebAssembly decoder and blob workers.
+VIEWER_CSP = (
+    "default-src 'self'; script-src 'self' 'unsafe-inline' 'unsafe-eval' 'wasm-unsafe-eval' blob:; "
+    "worker-src 'self' blob:; style-src 'self' 'unsafe-inline'; img-src 'self' data: blob:; "
+    "connect-src 'self' data: blob:; font-src 'self' data:; frame-ancestors 'self'; object-src 'none'"
+)
+
+
+@functools.lru_cache(maxsize=None)
+def static_bytes(name: str) -> bytes:
+    return resources.files("server.web").joinpath("static", name).read_bytes()
+
+
+@functools.lru_cache(maxsize=None)
+def static_version(name: str) -> str:
+    return hashlib.sha256(static_bytes(name)).hexdigest()[:12]
+
+
+def static_url(name: str) -> str:
+    return f"{STATIC_PREFIX}/{name}?v={static_version(name)}"
+
+
+def static_response(name: str) -> Response:
+    """One of :data:`STATIC_FILES`; 404 for anything else."""
+    media_type = STATIC_FILES.get(name)
+    if media_type is None:
+        raise HTTPException(404, "not found")
+    return Response(
+        static_bytes(name),
+        media_type=media_type,
+        headers={"Cache-Control": "public, max-age=31536000, immutable", "X-Content-Type-Options": "nosniff"},
+    )
+
+
+def paragraphs(text: str) -> Markup:
+    """Plain text as HTML paragraphs: blank lines separate paragraphs, everything is escaped."""
+    blocks = [b.strip() for b in re.split(r"\n\s*\n", text or "") if b.strip()]
+    return Markup("".join(f"<p>{escape(' '.join(b.split()))}</p>" for b in blocks))
+
+
+def pretty(name: str) -> str:
+    """``put_back`` → ``Put back``."""
+    text = str(name).replace("_", " ").strip()
+    return text[:1].upper() + text[1:]
+
+
+@functools.lru_cache(maxsize=1)
+def _environment():
+    import jinja2
+
+    env = jinja2.Environment(
+        loader=jinja2.PackageLoader("server.web", "templates"),
+        autoescape=jinja2.select_autoescape(["html"], default_for_string=True, default=True),
+        undefined=jinja2.StrictUndefined,
+        trim_blocks=True,
+        lstrip_blocks=True,
+    )
+    env.filters["paragraphs"] = paragraphs
+    env.filters["pretty"] = pretty
+    env.globals["static"] = static_url
+    return env
+
+
+def render(name: str, *, status_code: int = 200, **context) -> HTMLResponse:
+    """Render a template as a page with the project's security headers."""
+    html = _environment().get_template(name).render(**context)
+    return HTMLResponse(html, status_code=status_code, headers=page_headers())
+
+
+def page_headers() -> dict[str, str]:
+    return {
+        "Content-Security-Policy": PAGE_CSP,
+        "X-Content-Type-Options": "nosniff",
+        "Referrer-Policy": "same-origin",
+        "Cache-Control": "no-store",
+    }
+
+
+def origin_allowed(request: Request, public_base_url: str | None) -> bool:
+    """Whether a request's ``Origin`` header names this server (its own host, or the public URL).
+
+    Browsers send ``Origin`` on every websocket handshake and on cross-site form posts; a request
+    without one (a non-browser client) is allowed only for plain HTTP posts, never for websockets.
+    """
+    origin = request.headers.get("origin")
+    is_websocket = request.scope.get("type") == "websocket"
+    if origin is None:
+        return not is_websocket
+    host = request.headers.get("host", "")
+    allowed = {f"http://{host}", f"https://{host}"}
+    if public_base_url:
+        allowed.add(public_base_url.rstrip("/"))
+    return origin.rstrip("/") in allowed

@@ -1,0 +1,188 @@
+"""What the web server keeps about live participants: their session, visit, running trial and socket.
+
+One :class:`WebRuntime` lives in ``app.state.web`` for the app's lifetime (see
+:func:`server.web.lifespan`). It binds each participant who is on a trial page to a
+:class:`~server.live.session.LiveSession` of the shared :class:`~server.live.manager.SessionManager`
+and stores every trial that session finishes.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+from sqlalchemy.orm import Session
+from starlette.concurrency import run_in_threadpool
+from starlette.websockets import WebSocket
+
+from server.core.config import Settings
+from server.live.manager import SessionManager
+from server.live.session import LiveSession, TrialResult
+from server.services import runs
+from server.storage.models import Participant
+from server.web import flow
+
+log = logging.getLogger(__name__)
+
+
+def participant_session_key(participant_id: int) -> str:
+    return f"participant:{participant_id}"
+
+
+@dataclass
+class ParticipantBinding:
+    """A participant's live state on this server.
+
+    Attributes:
+        participant_id: Database id.
+        session: Their live session.
+        visit_id: The open ``sessions`` row (one per connected browser visit).
+        trial_id: The ``trials`` row of the attempt that runs now, if one does.
+        socket: The input websocket in charge (a newer one replaces it).
+        lock: Serialises loading and starting.
+    """
+
+    participant_id: int
+    session: LiveSession
+    visit_id: int | None = None
+    trial_id: int | None = None
+    socket: WebSocket | None = None
+    lock: asyncio.Lock = field(default_factory=asyncio.Lock)
+
+
+class WebRuntime:
+    """The app's live participants and their storage glue.
+
+    Args:
+        settings: Server settings (checkpoint directory, public URL).
+        session_factory: Database sessions.
+        manager: The app's live-session manager.
+    """
+
+    def __init__(self, settings: Settings, session_factory: Callable[[], Session], manager: SessionManager) -> None:
+        self.settings = settings
+        self.session_factory = session_factory
+        self.manager = manager
+        self.bindings: dict[int, ParticipantBinding] = {}
+        self.demo = None  # the demonstration recorder, created by the dashboard on first use
+
+    # ---------------------------------------------------------------------------------------------
+
+    def binding(self, participant_id: int) -> ParticipantBinding | None:
+        binding = self.bindings.get(participant_id)
+        if binding is not None and (
+            self.manager.get(participant_session_key(participant_id)) is not binding.session
+            or not binding.session.alive
+        ):
+            # The manager reaped or replaced the session: forget it.
+            self.bindings.pop(participant_id, None)
+            return None
+        return binding
+
+    async def ensure_session(self, participant: Participant) -> ParticipantBinding:
+        """The participant's binding with their next trial step loaded (created if needed).
+
+        A session that already shows this step, ready to start, is reused; otherwise the step is
+        (re)loaded with the seed of its next attempt.
+        """
+        binding = self.binding(participant.id)
+        if binding is None:
+            session = self.manager.get_or_create(
+                participant_session_key(participant.id),
+                on_trial_end=self._store_callback(participant.id),
+                start_button=False,
+            )
+            binding = self.bindings.setdefault(participant.id, ParticipantBinding(participant.id, session))
+        async with binding.lock:
+            view, attempt = await run_in_threadpool(self._view_and_attempt, participant.id)
+            step = view.step
+            if step is None or step.kind != "trial":
+                raise LookupError("the participant's next step is not a trial")
+            snapshot = binding.session.snapshot()
+            reusable = (
+                binding.session.spec is not None
+                and binding.session.spec.key == step.key
+                and snapshot.get("state") in ("ready", "running")
+                and "last_end" not in snapshot
+            )
+            if not reusable:
+                spec = flow.trial_spec(view, attempt=attempt, checkpoint_dir=self.settings.checkpoint_dir)
+                await run_in_threadpool(binding.session.load, spec)
+        return binding
+
+    def _view_and_attempt(self, participant_id: int) -> tuple[flow.ParticipantView, int]:
+        with self.session_factory() as db:
+            participant = db.get(Participant, participant_id)
+            view = flow.participant_view(db, participant)
+            step = view.step
+            attempt = flow.next_attempt(db, participant, step.key) if step is not None else 1
+            # Touch the relationships the spec needs while the session is open.
+            _ = participant.study.seed
+            return view, attempt
+
+    # ---------------------------------------------------------------------------------------------
+
+    async def begin_trial(self, binding: ParticipantBinding) -> None:
+        """Record a new attempt at the loaded step, then start it (only while connected)."""
+        async with binding.lock:
+            session = binding.session
+            if session.snapshot().get("state") != "ready" or not session.connected or session.spec is None:
+                return
+            spec = session.spec
+            n_modes = session.snapshot().get("n_modes")
+
+            def begin() -> int:
+                with self.session_factory() as db:
+                    participant = db.get(Participant, binding.participant_id)
+                    trial = runs.begin_trial(
+                        db, participant, spec.key, idempotency_key=flow.new_idempotency_key(),
+                        session_id=binding.visit_id, n_modes=n_modes, control_rate_hz=session.rate_hz,
+                    )
+                    return trial.id
+
+            trial_id = await run_in_threadpool(begin)
+            binding.trial_id = trial_id
+            try:
+                session.start_trial()
+            except Exception:
+                binding.trial_id = None
+                await run_in_threadpool(self._interrupt_stored, trial_id)
+                raise
+
+    def _interrupt_stored(self, trial_id: int) -> None:
+        from server.storage.models import Trial
+
+        with self.session_factory() as db:
+            trial = db.get(Trial, trial_id)
+            if trial is not None:
+                runs.interrupt_trial(db, trial)
+
+    def _store_callback(self, participant_id: int) -> Callable[[TrialResult], None]:
+        def store(result: TrialResult) -> None:
+            binding = self.bindings.get(participant_id)
+            trial_id = binding.trial_id if binding is not None else None
+            if trial_id is None:
+                return  # a trial that was never recorded as started (cannot happen via the web)
+            if binding is not None:
+                binding.trial_id = None
+            flow.store_result(self.session_factory, trial_id, result)
+
+        return store
+
+    # ---------------------------------------------------------------------------------------------
+
+    def open_visit(self, participant_id: int) -> int:
+        with self.session_factory() as db:
+            participant = db.get(Participant, participant_id)
+            return runs.open_session(db, participant).id
+
+    def close_visit(self, visit_id: int) -> None:
+        with self.session_factory() as db:
+            runs.close_session(db, visit_id, reason="disconnected")
+
+    def status(self, participant_id: int) -> dict[str, Any] | None:
+        binding = self.binding(participant_id)
+        return None if binding is None else binding.session.snapshot()

@@ -1,0 +1,99 @@
+// Dashboard pages: the live view of a participant's session and the demonstration recorder.
+// Both poll a status URL; the recorder also streams the experimenter's controller.
+import { Controller } from "./controller.js";
+
+const root = document.getElementById("live") || document.getElementById("demos");
+const statusUrl = root.dataset.statusUrl;
+
+function text(value) {
+  if (value === null || value === undefined) return "–";
+  if (typeof value === "number") return Number.isInteger(value) ? String(value) : value.toFixed(3);
+  if (typeof value === "boolean") return value ? "yes" : "no";
+  return String(value);
+}
+
+function fill(listId, values) {
+  const list = document.getElementById(listId);
+  if (!list) return;
+  for (const dd of list.querySelectorAll("dd[data-key]")) {
+    const key = dd.dataset.key;
+    if (key in values) dd.textContent = values[key];
+  }
+}
+
+async function poll() {
+  try {
+    const response = await fetch(statusUrl, { cache: "no-store", credentials: "same-origin" });
+    const s = await response.json();
+    const subtasks = (s.subtasks || []).map((t) => `${t.name}${t.done ? " ✓" : ""}`).join(", ");
+    fill("status", {
+      state: text(s.state), key: text(s.key), label: text(s.label), map: text(s.map), task: text(s.task),
+      time_left_s: text(s.time_left_s), mode_label: text(s.mode_label), subtasks: subtasks || "–",
+      connected: text(s.connected), episodes: text(s.episodes), successful: text(s.successful),
+      discarded: text(s.discarded),
+    });
+    const i = s.input || {};
+    const buttons = ["mode", "reset", "start"].filter((b) => i[b]).join(" ") || "none";
+    fill("input", {
+      axes: i.axes ? i.axes.map((v) => v.toFixed(2)).join(", ") : "–", trigger: text(i.trigger), buttons,
+      age_s: i.age_s === null || i.age_s === undefined ? "no input" : `${(i.age_s * 1000).toFixed(0)} ms`,
+      watchdog_trips: text(i.watchdog_trips),
+    });
+    const l = s.loop || {};
+    fill("loop", {
+      real_time_factor: text(l.real_time_factor), missed: text(l.missed),
+      stream_ms: l.stream_ms === null || l.stream_ms === undefined ? "–" : `${l.stream_ms.toFixed(2)} ms`,
+    });
+  } catch (err) {
+    /* the next poll retries */
+  }
+}
+setInterval(poll, 250);
+poll();
+
+async function control(action) {
+  const out = document.getElementById("control-result");
+  const response = await fetch(`${root.dataset.controlUrl}/${action}`, { method: "POST", credentials: "same-origin" });
+  const body = await response.json();
+  if (out) out.textContent = response.ok ? `${action}: done` : `${action}: ${body.detail}`;
+}
+const abort = document.getElementById("abort-button");
+if (abort) abort.addEventListener("click", () => control("abort"));
+const reset = document.getElementById("reset-button");
+if (reset && root.dataset.controlUrl) reset.addEventListener("click", () => control("reset"));
+
+// The recorder: stream the experimenter's controller like a participant's.
+if (root.dataset.inputUrl) {
+  const controller = new Controller();
+  const viewer = document.getElementById("viewer");
+  viewer.addEventListener("load", () => {
+    try {
+      controller.attach(viewer.contentWindow);
+    } catch (err) {
+      /* keys work when the page has focus */
+    }
+  });
+  const status = document.getElementById("input-status");
+  let socket = null;
+  let seq = 0;
+  const connect = () => {
+    const scheme = location.protocol === "https:" ? "wss:" : "ws:";
+    socket = new WebSocket(`${scheme}//${location.host}${root.dataset.inputUrl}`);
+    socket.addEventListener("close", () => setTimeout(connect, 1000));
+  };
+  connect();
+  const send = () => {
+    const s = controller.poll();
+    if (socket && socket.readyState === WebSocket.OPEN) {
+      seq += 1;
+      socket.send(JSON.stringify({ seq, axes: s.axes, trigger: s.trigger, buttons: s.buttons }));
+    }
+    status.textContent = s.source === "none" ? "press a key or connect a gamepad" : s.source;
+  };
+  const frame = () => {
+    send();
+    requestAnimationFrame(frame);
+  };
+  requestAnimationFrame(frame);
+  setInterval(send, 40);
+}

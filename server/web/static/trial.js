@@ -1,0 +1,228 @@
+// The trial page: polls the controller every animation frame, streams it over the input
+// websocket and draws the HUD from the server's status messages.
+import { Controller } from "./controller.js";
+
+const root = document.getElementById("trial");
+const nextUrl = root.dataset.nextUrl;
+const inputPath = root.dataset.inputUrl;
+const controller = new Controller();
+
+const el = (id) => document.getElementById(id);
+const timeLeft = el("time-left");
+const modeBox = el("hud-mode");
+const modeLabel = el("mode-label");
+const modeCount = el("mode-count");
+const subtaskList = el("subtasks");
+const inputStatus = el("input-status");
+const startButton = el("start-button");
+const resetButton = el("reset-button");
+const overlay = el("overlay");
+const introCard = el("intro-card");
+const introStart = el("intro-start");
+const endCard = el("end-card");
+const endTitle = el("end-title");
+const endText = el("end-text");
+const endContinue = el("end-continue");
+
+let socket = null;
+let seq = 0;
+let lastSent = "";
+let lastButtons = "";
+let lastSentAt = 0;
+let status = { state: "connecting" };
+let reconnectDelay = 500;
+let finished = false;
+
+// Keys pressed while the scene (an iframe of the same origin) has focus count too.
+const viewer = el("viewer");
+viewer.addEventListener("load", () => {
+  try {
+    controller.attach(viewer.contentWindow);
+  } catch (err) {
+    /* not same-origin: keys work when the page has focus */
+  }
+});
+
+function socketUrl(path) {
+  const scheme = location.protocol === "https:" ? "wss:" : "ws:";
+  return `${scheme}//${location.host}${path}`;
+}
+
+function connect() {
+  socket = new WebSocket(socketUrl(inputPath));
+  socket.addEventListener("open", () => {
+    reconnectDelay = 500;
+    lastSent = "";
+    lastButtons = "";
+  });
+  socket.addEventListener("message", (event) => {
+    let message;
+    try {
+      message = JSON.parse(event.data);
+    } catch (err) {
+      return;
+    }
+    if (message.type === "status") render(message.status);
+    else if (message.type === "goto") location.href = message.url || nextUrl;
+    else if (message.type === "error") showError(message.message);
+  });
+  socket.addEventListener("close", (event) => {
+    socket = null;
+    if (finished) return;
+    if (event.code === 4001) {
+      showError("This study is open in another window. Close this one, or reload it to continue here.");
+      return;
+    }
+    if (event.code === 4004) {
+      location.href = nextUrl;
+      return;
+    }
+    inputStatus.textContent = "connection lost, reconnecting…";
+    inputStatus.className = "input-status bad";
+    setTimeout(connect, reconnectDelay);
+    reconnectDelay = Math.min(5000, reconnectDelay * 2);
+  });
+}
+
+function send(now) {
+  const state = controller.poll();
+  const message = {
+    axes: [round(state.axes[0]), round(state.axes[1])],
+    trigger: round(state.trigger),
+    buttons: state.buttons,
+  };
+  const text = JSON.stringify(message);
+  const buttons = JSON.stringify(message.buttons);
+  // Button changes go at once, stick changes at most every 12 ms, and an unchanged state every
+  // 30 ms: the server's watchdog stops the arm when nothing arrives for 100 ms.
+  const elapsed = now - lastSentAt;
+  const due = buttons !== lastButtons || (text !== lastSent && elapsed >= 12) || elapsed >= 30;
+  if (socket && socket.readyState === WebSocket.OPEN && due) {
+    seq += 1;
+    socket.send(JSON.stringify({ seq, ...message, sent_ms: Math.max(0, Math.round(now)) }));
+    lastSent = text;
+    lastButtons = buttons;
+    lastSentAt = now;
+  }
+  updateInputStatus(state);
+}
+
+function round(v) {
+  return Math.round(v * 1000) / 1000;
+}
+
+function frame(now) {
+  send(now);
+  requestAnimationFrame(frame);
+}
+requestAnimationFrame(frame);
+// Rendering the scene in software can slow animation frames below the watchdog's 10 Hz; a timer
+// keeps the input flowing while the page is visible (browsers throttle it in hidden tabs).
+setInterval(() => send(performance.now()), 40);
+
+function updateInputStatus(state) {
+  if (!socket || socket.readyState !== WebSocket.OPEN) return;
+  let text;
+  let ok = true;
+  if (state.source === "gamepad") text = `Gamepad: ${state.name.slice(0, 40)}`;
+  else if (state.source === "keyboard") text = "Keyboard";
+  else {
+    text = "Press a key or connect a gamepad";
+    ok = false;
+  }
+  if (status.input_lost) {
+    text += " · signal lost";
+    ok = false;
+  }
+  if (inputStatus.textContent !== text) inputStatus.textContent = text;
+  inputStatus.className = ok ? "input-status ok" : "input-status";
+}
+
+function formatTime(seconds) {
+  const s = Math.max(0, Math.ceil(seconds));
+  return `${Math.floor(s / 60)}:${String(s % 60).padStart(2, "0")}`;
+}
+
+function render(next) {
+  status = next;
+  timeLeft.textContent = formatTime(next.time_left_s ?? 0);
+  if (next.n_modes > 1) {
+    modeBox.hidden = false;
+    modeLabel.textContent = next.mode_label || `mode ${next.mode + 1}`;
+    modeCount.textContent = `(${next.mode + 1} of ${next.n_modes})`;
+  }
+  for (const item of next.subtasks || []) {
+    const li = subtaskList.querySelector(`li[data-name="${CSS.escape(item.name)}"]`);
+    if (li) li.classList.toggle("done", Boolean(item.done));
+  }
+  resetButton.disabled = next.state !== "running";
+  const ready = next.state === "ready" && next.connected;
+  startButton.disabled = !(ready || next.state === "running");
+  startButton.textContent = next.state === "running" ? "Finish early" : "Start trial";
+  introStart.disabled = !ready;
+  root.dataset.state = next.state;
+
+  if (next.state === "running") {
+    overlay.hidden = true;
+  } else if (next.state === "ended" || (next.last_end && next.last_end.key === next.key)) {
+    showEnd(next.last_end || {});
+  } else {
+    overlay.hidden = false;
+    introCard.hidden = false;
+    endCard.hidden = true;
+  }
+}
+
+const END_TEXT = {
+  success: ["Task complete", "Well done: you completed the task."],
+  timeout: ["Time is up", "The time for this trial has run out."],
+  participant: ["Trial finished", "You finished the trial."],
+  aborted: ["Trial stopped", "The experimenter stopped this trial."],
+};
+
+function showEnd(end) {
+  overlay.hidden = false;
+  introCard.hidden = true;
+  endCard.hidden = false;
+  if (end.interrupted) {
+    endTitle.textContent = "Trial interrupted";
+    endText.textContent =
+      end.interruption === "input_lost"
+        ? "No input arrived for a few seconds, so the trial was stopped. It will be repeated."
+        : "The trial was interrupted. It will be repeated.";
+    endContinue.textContent = "Try again";
+    endContinue.disabled = !end.saved && !end.error;
+    endContinue.onclick = () => location.reload();
+    return;
+  }
+  const [title, text] = END_TEXT[end.reason] || ["Trial finished", ""];
+  endTitle.textContent = title;
+  if (end.error) {
+    endText.textContent = `${text} Saving the result failed; please tell the experimenter.`;
+  } else {
+    endText.textContent = end.saved ? text : `${text} Saving…`;
+  }
+  endContinue.textContent = "Continue";
+  endContinue.disabled = !end.saved;
+  endContinue.onclick = () => {
+    finished = true;
+    location.href = nextUrl;
+  };
+}
+
+function showError(text) {
+  overlay.hidden = false;
+  introCard.hidden = true;
+  endCard.hidden = false;
+  endTitle.textContent = "Cannot continue here";
+  endText.textContent = text;
+  endContinue.textContent = "Reload";
+  endContinue.disabled = false;
+  endContinue.onclick = () => location.reload();
+}
+
+startButton.addEventListener("click", () => controller.pulse("start"));
+introStart.addEventListener("click", () => controller.pulse("start"));
+resetButton.addEventListener("click", () => controller.pulse("reset"));
+
+connect();

@@ -1,0 +1,142 @@
+"""Streaming a scene through viser: instanced batches, loopback binding, poses-only frames."""
+
+from __future__ import annotations
+
+import asyncio
+import socket
+
+import mujoco
+import numpy as np
+import pytest
+
+from server.live.frames import decode_frame, pose_updates
+from server.live.geometry import quaternion_multiply, scene_batches
+from server.live.streaming import SceneStreamer
+from server.sim.scene import Scene
+from server.sim.tasks import task_names
+
+
+@pytest.fixture(scope="module")
+def scene() -> Scene:
+    scene = Scene("pick_place")
+    scene.reset(0)
+    for _ in range(20):
+        mujoco.mj_step(scene.model, scene.data)
+    return scene
+
+
+@pytest.mark.parametrize("task", task_names())
+def test_every_visible_geom_of_every_task_is_drawn_once(task):
+    model = Scene(task).model
+    batches = scene_batches(model)
+    drawn = np.concatenate([b.geom_ids for b in batches])
+    visible = [
+        g for g in range(model.ngeom) if model.geom_group[g] <= 2 and model.geom_rgba[g][3] > 0
+    ]
+    capsules = [g for g in visible if model.geom_type[g] == mujoco.mjtGeom.mjGEOM_CAPSULE]
+    assert sorted(set(drawn.tolist())) == visible
+    # A capsule is a cylinder and two end spheres; everything else is one instance.
+    assert len(drawn) == len(visible) + 2 * len(capsules)
+    for batch in batches:
+        welded = model.body_weldid[model.geom_bodyid[batch.geom_ids]] == 0
+        assert (not batch.dynamic) == bool(welded.all()) and (welded.all() or not welded.any())
+    assert len(batches) <= 6  # {box, sphere, cylinder} x {static, moving}
+
+
+def test_instance_poses_match_mujoco(scene):
+    data = scene.data
+    for batch in scene_batches(scene.model):
+        quats = batch.wxyzs(data)
+        positions = batch.positions(data)
+        for i, geom in enumerate(batch.geom_ids):
+            expected = np.zeros(4)
+            mujoco.mju_mat2Quat(expected, data.geom_xmat[geom])
+            assert min(np.abs(quats[i] - expected).max(), np.abs(quats[i] + expected).max()) < 1e-9
+            z_axis = data.geom_xmat[geom].reshape(3, 3)[:, 2]
+            np.testing.assert_allclose(positions[i], data.geom_xpos[geom] + batch.offsets[i] * z_axis, atol=1e-12)
+
+
+def test_capsule_caps_sit_at_the_ends_of_the_segment(scene):
+    model, data = scene.model, scene.data
+    spheres = next(b for b in scene_batches(model) if b.kind == "sphere" and b.dynamic)
+    capsule = next(
+        g for g in spheres.geom_ids.tolist() if model.geom_type[g] == mujoco.mjtGeom.mjGEOM_CAPSULE
+    )
+    rows = np.nonzero(spheres.geom_ids == capsule)[0]
+    radius, half_length = model.geom_size[capsule][:2]
+    assert sorted(spheres.offsets[rows]) == pytest.approx([-half_length, half_length])
+    np.testing.assert_allclose(spheres.scales[rows], radius)
+
+
+def test_quaternion_products_match_mujoco():
+    rng = np.random.default_rng(0)
+    a, b = rng.normal(size=(2, 100, 4))
+    a /= np.linalg.norm(a, axis=1, keepdims=True)
+    b /= np.linalg.norm(b, axis=1, keepdims=True)
+    expected = np.zeros((100, 4))
+    for i in range(100):
+        mujoco.mju_mulQuat(expected[i], a[i], b[i])
+    np.testing.assert_allclose(quaternion_multiply(a, b), expected, atol=1e-12)
+
+
+@pytest.fixture
+def streamer(scene):
+    streamer = SceneStreamer(scene.model, scene.data)
+    streamer.start()
+    yield streamer
+    streamer.stop()
+
+
+def test_the_viewer_listens_on_loopback_on_the_port_it_reports(streamer):
+    assert streamer.host == "127.0.0.1"
+    with socket.create_connection(("127.0.0.1", streamer.port), timeout=2):
+        pass
+    # The port is the bound one (viser moves to another port when its first choice is taken).
+    assert streamer._server.get_port() == streamer.port
+
+
+def test_frames_after_the_geometry_carry_only_moving_poses(scene, streamer):
+    """A connected client gets the meshes once; after that, each frame has only pose arrays."""
+    import websockets.asyncio.client
+    import viser
+
+    async def watch() -> tuple[list[dict], list[dict]]:
+        uri = f"ws://127.0.0.1:{streamer.port}"
+        async with websockets.asyncio.client.connect(
+            uri, subprotocols=[f"viser-v{viser.__version__}"], max_size=None
+        ) as client:
+            initial = []
+            # The backlog (geometry, camera, theme) arrives first.
+            while not any(m.get("type") == "ReplayDoneMessage" for m in initial):
+                initial += decode_frame(await asyncio.wait_for(client.recv(), 5))
+            later = []
+            for _ in range(5):
+                for _ in range(3):
+                    mujoco.mj_step(scene.model, scene.data)
+                scene.data.qpos[scene.handles.arm_qpos_adr[0]] += 0.01  # move the arm
+                mujoco.mj_kinematics(scene.model, scene.data)
+                streamer.push()
+                later += decode_frame(await asyncio.wait_for(client.recv(), 5))
+            return initial, later
+
+    initial, later = asyncio.run(watch())
+    created = {m["name"] for m in initial if m.get("type") == "BatchedMeshesMessage"}
+    assert created == {b.name for b in streamer.batches}
+    assert {m["type"] for m in later} == {"SceneNodeUpdateMessage"}
+    updates = pose_updates(later)
+    assert set(updates) <= {b.name for b in streamer.dynamic}
+    assert "/dynamic/cylinder" in updates  # the arm's links
+    for name, props in updates.items():
+        assert set(props) <= {"batched_positions", "batched_wxyzs"}
+        n = len(next(b for b in streamer.batches if b.name == name))
+        assert props["batched_positions"].size == 3 * n
+
+
+def test_rebinding_shows_another_scene_on_the_same_server(streamer):
+    port = streamer.port
+    other = Scene("table_cleaning")
+    other.reset(1)
+    streamer.rebind(other.model, other.data)
+    assert streamer.port == port and streamer.running
+    assert {b.name for b in streamer.batches} >= {"/dynamic/box", "/static/box"}
+    assert streamer.push() >= 0.0

@@ -1,0 +1,138 @@
+"""The experimenter dashboard: login, roles, progress, live status and controls, demonstrations."""
+
+from __future__ import annotations
+
+import json
+import re
+import time
+from pathlib import Path
+from urllib.parse import unquote
+
+import numpy as np
+import pytest
+from fastapi.testclient import TestClient
+from sqlalchemy import select
+from starlette.websockets import WebSocketDisconnect
+
+from server.live.input import encode_input
+from server.services import accounts
+from server.sim.demos import load_demos
+from server.storage.models import Trial
+from tests.test_web_participant import ORIGIN, PROTOCOL, pass_intro, participant_row, status_until
+from tests.e2e.support import build_app, create_study, make_settings
+
+PASSWORD = "correct horse battery staple"
+
+
+@pytest.fixture(scope="module")
+def dash(tmp_path_factory):
+    settings = make_settings(tmp_path_factory.mktemp("dash"))
+    app = build_app(settings)
+    with TestClient(app) as client:
+        people = create_study(app, PROTOCOL, 2, "http://testserver")
+        with app.state.session_factory() as db:
+            accounts.create_user(db, username="erin", role="experimenter", password=PASSWORD, actor="test")
+            accounts.create_user(db, username="ana", role="analyst", password=PASSWORD, actor="test")
+        yield client, app, people
+
+
+def login(client, username: str) -> None:
+    client.cookies.clear()
+    response = client.post("/dashboard/login", data={"username": username, "password": PASSWORD},
+                           headers=ORIGIN, follow_redirects=False)
+    assert response.status_code == 303
+    cookie = response.headers["set-cookie"]
+    assert "HttpOnly" in cookie and "SameSite=strict" in cookie
+
+
+def test_everything_needs_a_login(dash):
+    client, _app, _people = dash
+    client.cookies.clear()
+    assert client.get("/dashboard", follow_redirects=False).headers["location"] == "/dashboard/login"
+    assert client.get("/dashboard/live/1/status").status_code == 401
+    assert client.post("/dashboard/live/1/abort", headers=ORIGIN).status_code == 401
+    with pytest.raises(WebSocketDisconnect):
+        with client.websocket_connect("/dashboard/live/1/viewer", headers=ORIGIN):
+            pass
+    response = client.post("/dashboard/login", data={"username": "erin", "password": "wrong password"}, headers=ORIGIN)
+    assert response.status_code == 401 and "Wrong username or password." in response.text
+
+
+def test_the_study_page_lists_progress_and_enrols_with_links_shown_once(dash):
+    client, app, people = dash
+    login(client, "erin")
+    overview = client.get("/dashboard").text
+    assert "web_e2e" in overview and "Live sessions" in overview
+    page = client.get("/dashboard/studies/1").text
+    assert page.count("<code>consent</code>") == 2  # both enrolled, neither started
+    response = client.post("/dashboard/studies/1/enrol", data={"n": "2"}, headers=ORIGIN)
+    links = re.findall(r"/p/[A-Za-z0-9_-]{32}", response.text)
+    assert len(links) == 2
+    assert client.get("/dashboard/studies/1").text.count("<code>consent</code>") == 4
+    # A cross-site form cannot enrol.
+    assert client.post("/dashboard/studies/1/enrol", data={"n": "1"}, headers={"origin": "https://evil.example"}).status_code == 403
+
+
+def test_live_status_shows_the_real_condition_and_input_and_controls_work(dash):
+    client, app, people = dash
+    token = people[0].token
+    pass_intro(client, token)
+    participant = participant_row(app, token)
+    with client.websocket_connect(f"/p/{token}/input", headers=ORIGIN) as ws:
+        status_until(ws, lambda s: s["state"] == "ready")
+        ws.send_text(encode_input(1, (0, 0), start=True))
+        ws.send_text(encode_input(2, (0.25, -0.5), 0.75))
+        status_until(ws, lambda s: s["state"] == "running")
+        login(client, "ana")
+        status = client.get(f"/dashboard/live/{participant.id}/status").json()
+        assert (status["state"], status["map"], status["task"]) == ("running", "cartesian_ms", "practice_blocks")
+        assert status["input"]["axes"] == [0.25, -0.5] and status["input"]["trigger"] == 0.75
+        assert "watch" in client.get("/dashboard").text
+        # Analysts look but do not touch.
+        assert client.post(f"/dashboard/live/{participant.id}/abort", headers=ORIGIN).status_code == 403
+        login(client, "erin")
+        assert client.post(f"/dashboard/live/{participant.id}/reset", headers=ORIGIN).json() == {"ok": True, "action": "reset"}
+        assert client.post(f"/dashboard/live/{participant.id}/abort", headers=ORIGIN).json()["action"] == "abort"
+        final = status_until(ws, lambda s: s.get("last_end", {}).get("saved"))
+        assert final["last_end"]["reason"] == "aborted" and not final["last_end"]["interrupted"]
+        assert client.post(f"/dashboard/live/{participant.id}/abort", headers=ORIGIN).json() == {"detail": "no trial is running"}
+    with app.state.session_factory() as db:
+        trial = db.scalars(select(Trial).where(Trial.participant_id == participant.id)).one()
+        assert (trial.status, trial.end_reason) == ("completed", "aborted")
+
+
+def test_demonstrations_recorded_in_the_browser_feed_training(dash):
+    client, app, _people = dash
+    login(client, "erin")
+    assert client.post("/dashboard/demos/start", data={"task": "nope"}, headers=ORIGIN).status_code == 422
+    response = client.post("/dashboard/demos/start", data={"task": "pick_place"}, headers=ORIGIN, follow_redirects=False)
+    assert response.status_code == 303
+    assert client.get("/dashboard/demos/status").json()["map"] == "cartesian_ms"
+    with client.websocket_connect("/dashboard/demos/input", headers=ORIGIN) as ws:
+        for episode in range(2):
+            while client.get("/dashboard/demos/status").json()["state"] != "ready":
+                time.sleep(0.05)
+            ws.send_text(encode_input(1, (0, 0), start=True))
+            ws.send_text(encode_input(2, (0, 0)))
+            for seq in range(80):
+                ws.send_text(encode_input(3 + seq, (0.6, 0.6) if episode == 0 else (-0.6, 0.3)))
+                time.sleep(0.01)
+            ws.send_text(encode_input(200, (0, 0), start=True))
+            ws.send_text(encode_input(201, (0, 0)))
+            deadline = time.monotonic() + 10
+            while (status := client.get("/dashboard/demos/status").json())["episodes"] < episode + 1:
+                assert time.monotonic() < deadline, status
+                time.sleep(0.05)
+    response = client.post("/dashboard/demos/save", headers=ORIGIN, follow_redirects=False)
+    saved = Path(unquote(response.headers["location"].split("saved=", 1)[1]))
+    demos = load_demos(saved)
+    assert (demos.source, demos.task, demos.robot, len(demos.episodes)) == ("browser", "pick_place", "panda", 2)
+    q, qdot, index = demos.stacked()
+    assert q.shape[1] == 7 and np.isfinite(qdot).all() and set(index.tolist()) == {0, 1}
+    # qdot is the Euler increment between consecutive states (what the maps are trained on).
+    episode = demos.episodes[0]
+    np.testing.assert_allclose(episode.q[1:], episode.q[:-1] + 0.01 * episode.qdot[:-1], atol=1e-9)
+    assert np.abs(episode.qdot).max() > 0.05
+    manifest = json.loads((saved / "manifest.json").read_text())
+    assert manifest["tick_rate_hz"] == 100.0
+    client.post("/dashboard/demos/stop", headers=ORIGIN)
