@@ -295,7 +295,10 @@ def test_serve_on_a_fresh_checkout_then_kill_minus_nine(tmp_path, run_participan
             break
     db_file = tmp_path / "data" / "teleop-study.db"
     assert lines[0] == f"teleop-study serving at http://127.0.0.1:{port}"
+    assert lines[1] == f"  experimenter dashboard: http://127.0.0.1:{port}/dashboard/login"
     assert any("demo study: demo (created)" in line for line in lines)
+    (printed_link,) = [line for line in lines if "participant link" in line]
+    assert re.search(rf"http://127\.0\.0\.1:{port}/p/[A-Za-z0-9_-]{{22,}}$", printed_link), printed_link
     password = re.search(r"admin / (\S+) \(new at every start\)", lines[-1]).group(1)
     base = f"http://127.0.0.1:{port}"
     try:
@@ -307,6 +310,9 @@ def test_serve_on_a_fresh_checkout_then_kill_minus_nine(tmp_path, run_participan
                 time.sleep(0.2)
         token = httpx.post(f"{base}/api/auth/login", json={"username": "admin", "password": password}).json()["access_token"]
         headers = {"Authorization": f"Bearer {token}"}
+        # The printed link opens the participant's consent page.
+        page = httpx.get(printed_link.split(": ", 1)[1])
+        assert page.status_code == 200 and "consent" in page.text.lower()
         (row,) = httpx.post(f"{base}/api/studies/demo/participants", json={"n": 1}, headers=headers).json()
         link_token = token_of(row["link"])
         assert httpx.post(f"{base}/api/participant/{link_token}/steps/consent/complete",

@@ -47,12 +47,14 @@ class Prepared:
         demo_study: Name of the demo study, if it exists.
         demo_created: Whether this start created it.
         admin_password: The development admin password (development mode only).
+        demo_link: A fresh participant link into the demo study (development mode only).
     """
 
     revision: str
     demo_study: str | None
     demo_created: bool
     admin_password: str | None
+    demo_link: str | None = None
 
 
 def prepare(settings: Settings, *, demo: bool = True) -> Prepared:
@@ -62,14 +64,14 @@ def prepare(settings: Settings, *, demo: bool = True) -> Prepared:
 
     from server.errors import TeleopStudyError
     from server.protocols import load_protocol
-    from server.services import accounts, studies
+    from server.services import accounts, enrolment, studies
     from server.storage import make_engine, make_session_factory, upgrade
     from server.storage.models import Study
 
     url = settings.resolved_database_url
     revision = upgrade(url)
     engine = make_engine(url, busy_timeout_ms=settings.sqlite_busy_timeout_ms)
-    demo_name, created, password = None, False, None
+    demo_name, created, password, link = None, False, None, None
     try:
         with make_session_factory(engine)() as db:
             if demo:
@@ -84,9 +86,16 @@ def prepare(settings: Settings, *, demo: bool = True) -> Prepared:
                     print(f"warning: demo study not created: {exc}", file=sys.stderr)
             if settings.environment == "development":
                 password = accounts.ensure_development_admin(db)
+                study = db.scalar(select(Study).where(Study.name == demo_name)) if demo_name else None
+                if study is not None and study.enrolment == "open":
+                    # A link shows its token once, so every development start enrols a new one.
+                    (entry,) = enrolment.enroll(db, study, 1, actor="serve", base_url=settings.base_url)
+                    link = entry.link
     finally:
         engine.dispose()
-    return Prepared(revision=revision, demo_study=demo_name, demo_created=created, admin_password=password)
+    return Prepared(
+        revision=revision, demo_study=demo_name, demo_created=created, admin_password=password, demo_link=link
+    )
 
 
 def cmd_serve(args: argparse.Namespace) -> int:
@@ -104,6 +113,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
     shown_db = normalize_url(settings.resolved_database_url).render_as_string(hide_password=True)
     lines = [
         f"teleop-study serving at http://{settings.host}:{settings.port}",
+        f"  experimenter dashboard: {settings.base_url}/dashboard/login",
         f"  API documentation: {settings.base_url}/docs",
         f"  database: {shown_db} (schema revision {prepared.revision})",
     ]
@@ -111,6 +121,8 @@ def cmd_serve(args: argparse.Namespace) -> int:
         state = "created" if prepared.demo_created else "exists"
         lines.append(f"  demo study: {prepared.demo_study} ({state}); enrol with: "
                      f"teleop-study enroll {prepared.demo_study} --n 1 --db {settings.resolved_database_url}")
+    if prepared.demo_link:
+        lines.append(f"  participant link (demo study, new at every start): {prepared.demo_link}")
     if prepared.admin_password:
         lines.append(f"  development admin login: admin / {prepared.admin_password} (new at every start)")
     else:
