@@ -22,7 +22,8 @@ def test_help_lists_the_subcommands(capsys):
         main(["--help"])
     assert exit_info.value.code == 0
     out = capsys.readouterr().out
-    for name in ("tasks", "demos", "bench"):
+    for name in ("serve", "tasks", "demos", "bench", "train", "verify", "screen", "pilot", "protocol", "study",
+                 "enroll", "export", "db", "user", "analyze"):
         assert name in out
 
 
