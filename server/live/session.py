@@ -131,40 +131,6 @@ class TrialResult:
     def interrupted(self) -> bool:
         return self.interruption is not None
 
-    @classmethod
-    def from_loop(
-        cls,
-        spec: TrialSpec,
-        loop: ControlLoop,
-        *,
-        interruption: Interruption | None,
-        mode_labels: list[str],
-        started_at: float,
-        ticks: dict[str, np.ndarray],
-        demo: dict[str, np.ndarray] | None = None,
-        number: int = 0,
-    ) -> TrialResult:
-        """The result of the trial ``loop`` has just ended (its status and events as they stand)."""
-        status = loop.status
-        return cls(
-            key=spec.key,
-            spec=spec,
-            end_reason=status.end_reason or "aborted",
-            interruption=interruption,
-            success=bool(status.success) and interruption is None,
-            outcome=status.outcome,
-            duration_s=float(status.trial_time_s),
-            subtasks=dict(status.subtasks),
-            metrics=dict(status.metrics),
-            events=[e.as_dict() for e in loop.events],
-            ticks=ticks,
-            mode_labels=mode_labels,
-            started_at=started_at,
-            ended_at=time.time(),
-            demo=demo,
-            number=number,
-        )
-
 
 @dataclass(frozen=True)
 class SceneInfo:
@@ -477,6 +443,7 @@ class LiveSession:
     def _finish(self, prepared: _Prepared, *, interruption: Interruption | None) -> None:
         """Collect the ended trial's result and hand it on; the caller holds the lock."""
         loop = prepared.loop
+        status = loop.status
         log = loop.log
         loop.log = TickLog(prepared.scene)  # the finished log goes to the worker whole
         demo = None
@@ -490,13 +457,21 @@ class LiveSession:
                 "gripper": rows[:, 1 + 2 * n],
                 "ee_pos": rows[:, 2 + 2 * n : 5 + 2 * n],
             }
-        result = TrialResult.from_loop(
-            prepared.spec,
-            loop,
+        result = TrialResult(
+            key=prepared.spec.key,
+            spec=prepared.spec,
+            end_reason=status.end_reason or "aborted",
             interruption=interruption,
+            success=bool(status.success) and interruption is None,
+            outcome=status.outcome,
+            duration_s=float(status.trial_time_s),
+            subtasks=dict(status.subtasks),
+            metrics=dict(status.metrics),
+            events=[e.as_dict() for e in loop.events],
+            ticks={},
             mode_labels=prepared.mode_labels,
             started_at=prepared.started_at or time.time(),
-            ticks={},
+            ended_at=time.time(),
             demo=demo,
             number=self._result_count + 1,
         )
