@@ -127,14 +127,10 @@ class SimulatedParticipant:
     def _replan(self) -> None:
         data = self.loop.scene.data
         rng = np.random.default_rng([self.loop.episode_seed, 3])
-        ee = self.loop.scene.handles.ee_site_id
-        start_rotation = data.site_xmat[ee].reshape(3, 3).copy()
-        plan = []
-        for waypoint in self.loop.scene.task.expert_plan(data, rng):
-            rotation = None if waypoint.rotation is None else np.asarray(waypoint.rotation, dtype=float)
-            plan.append(_Subgoal(waypoint, rotation if rotation is not None else None))
-        self._start_rotation = start_rotation
-        self._plan = plan
+        self._plan = [
+            _Subgoal(w, None if w.rotation is None else np.asarray(w.rotation, dtype=float))
+            for w in self.loop.scene.task.expert_plan(data, rng)
+        ]
         self._episode_seed = self.loop.episode_seed
         self._best_error = np.inf
         self._since_progress = 0
@@ -331,7 +327,7 @@ def run_simulated_trial(
     kinds = [e.kind for e in loop.events]
     return TrialOutcome(
         success=bool(loop.status.success),
-        outcome=loop.status.outcome if loop.status.success else loop.status.outcome,
+        outcome=loop.status.outcome,
         duration_s=loop.status.trial_time_s,
         mode_switches=kinds.count("mode_switch"),
         resets_voluntary=kinds.count("reset_voluntary"),
