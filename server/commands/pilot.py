@@ -17,7 +17,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
             "Create a study from PROTOCOL and run N simulated participants through it with the same "
             "study logic and storage as real participants: allocation, consent, practice, trials, "
             "surveys (synthesized from each trial's outcome, see server/pilot/surveys.py, and marked "
-            "simulated in exports) and completion. Headless and faster than real time."
+            "simulated in exports) and completion. Headless and faster than real time, or with "
+            "--realtime all N at once against a running server (teleop-study serve on the same "
+            "--db), over the browser's own path: the participant pages' form posts, the scene "
+            "viewer's and the input's websockets. A realtime run also reports the load: missed "
+            "tick deadlines, real-time factor and input-to-pose latency (see server/pilot/realtime.py)."
         ),
     )
     p.add_argument("protocol", help="protocol YAML file")
@@ -26,6 +30,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--db", required=True, help="database URL (sqlite:///FILE or postgresql://...)")
     p.add_argument("--name", default=None, help="study name (default: <protocol>-pilot-<seed>)")
     p.add_argument("--checkpoint-dir", default=None, help="where relative checkpoint paths resolve")
+    p.add_argument("--realtime", action="store_true",
+                   help="drive a running server in real time, all participants at once, and measure its load")
+    p.add_argument("--url", default=None,
+                   help="with --realtime: the server's address (default: the settings' base URL, http://127.0.0.1:8000)")
     p.add_argument("--json", action="store_true", help="print JSON")
     p.set_defaults(func=cmd_pilot)
 
@@ -100,7 +108,12 @@ def cmd_pilot(args: argparse.Namespace) -> int:
 
     if args.participants < 1:
         raise ConfigError(f"--participants must be at least 1, got {args.participants}")
-    settings = get_settings(database_url=args.db, checkpoint_dir=args.checkpoint_dir)
+    if args.url is not None and not args.realtime:
+        raise ConfigError("--url is for --realtime runs (a headless pilot needs no server)")
+    settings = get_settings(database_url=args.db, checkpoint_dir=args.checkpoint_dir, public_base_url=args.url)
+    log = None if args.json else (lambda line: print(line, file=sys.stderr))
+    if args.realtime:
+        return _realtime(args, settings, log)
     report = run_pilot(
         args.protocol,
         participants=args.participants,
@@ -108,7 +121,7 @@ def cmd_pilot(args: argparse.Namespace) -> int:
         db_url=args.db,
         checkpoint_dir=settings.checkpoint_dir,
         study_name=args.name,
-        log=None if args.json else (lambda line: print(line, file=sys.stderr)),
+        log=log,
     )
     payload = {
         "study_id": report.study_id,
@@ -124,4 +137,42 @@ def cmd_pilot(args: argparse.Namespace) -> int:
         )
         for condition, rate in payload["success_by_condition"].items():
             print(f"  {condition:<24} success {rate:.0%}")
+    return 0
+
+
+def _realtime(args: argparse.Namespace, settings, log) -> int:
+    from server.pilot.realtime import run_realtime_pilot
+
+    report = run_realtime_pilot(
+        args.protocol,
+        participants=args.participants,
+        seed=args.seed,
+        db_url=args.db,
+        server_url=settings.base_url,
+        checkpoint_dir=settings.checkpoint_dir,
+        study_name=args.name,
+        log=log,
+    )
+    payload = {
+        "study_id": report.study_id,
+        "participants": len(report.participants),
+        "success_by_condition": report.success_by_condition,
+        "load": report.load,
+    }
+    if args.json:
+        print(json.dumps(payload))
+        return 0
+    load = report.load
+    print(f"study {report.study_id} {report.study_name!r}: {len(report.participants)} simulated participants "
+          f"at once against {settings.base_url}, {load['trials']} trials in {load['wall_s']:.0f} s")
+    for condition, rate in payload["success_by_condition"].items():
+        print(f"  {condition:<24} success {rate:.0%}")
+    rtf = load["real_time_factor"] or {}
+    print(f"  ticks {load['ticks']}, missed deadlines {load['missed_ticks']} ({load['missed_fraction']}), "
+          f"skipped {load['skipped_ticks']}, real-time factor min {rtf.get('min')} median {rtf.get('median')}")
+    for where in ("server", "client"):
+        figures = load[f"input_to_pose_{where}_ms"]
+        if figures.get("n"):
+            print(f"  input to pose at the {where}: p50 {figures['p50']} ms, p95 {figures['p95']} ms, "
+                  f"p99 {figures['p99']} ms over {figures['n']} moves from rest")
     return 0

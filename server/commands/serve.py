@@ -33,6 +33,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--environment", choices=["development", "production"], default=None,
                    help="development prints a one-time admin password (default development)")
     p.add_argument("--no-demo", action="store_true", help="do not create the demo study")
+    p.add_argument("--max-sessions", type=int, default=None,
+                   help="participants on a trial page at once (default 8; one process each)")
     p.add_argument("--log-level", default="warning", choices=["critical", "error", "warning", "info", "debug"],
                    help="server log level (default warning)")
     p.set_defaults(func=cmd_serve)
@@ -107,7 +109,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
 
     settings = get_settings(
         host=args.host, port=args.port, database_url=args.db, public_base_url=args.base_url,
-        environment=args.environment,
+        environment=args.environment, max_live_sessions=args.max_sessions,
     )
     prepared = prepare(settings, demo=not args.no_demo)
     shown_db = normalize_url(settings.resolved_database_url).render_as_string(hide_password=True)

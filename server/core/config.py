@@ -38,6 +38,8 @@ class Settings(BaseSettings):
         demo_protocol: Protocol that ``serve`` creates as a study when no study of its name exists.
         auth_token_ttl_s: Lifetime of an experimenter login token, in [s].
         sqlite_busy_timeout_ms: How long an SQLite writer waits for the lock, in [ms].
+        max_live_sessions: Participants who can be on a trial page at once (one simulation process
+            each; eight hold 100 Hz on a 2-core machine, see the README's Performance section).
     """
 
     model_config = SettingsConfigDict(env_prefix="TELEOP_", extra="forbid")
@@ -52,6 +54,7 @@ class Settings(BaseSettings):
     demo_protocol: Path = PROJECT_ROOT / "study_protocols" / "demo.yaml"
     auth_token_ttl_s: float = Field(default=12 * 3600.0, gt=0, allow_inf_nan=False)
     sqlite_busy_timeout_ms: int = Field(default=10_000, ge=0)
+    max_live_sessions: int = Field(default=8, ge=1, le=256)
 
     @field_validator("public_base_url")
     @classmethod
@@ -79,5 +82,19 @@ class Settings(BaseSettings):
 
 
 def get_settings(**overrides: object) -> Settings:
-    """Settings from the environment, with explicit ``overrides`` (None values are ignored)."""
-    return Settings(**{key: value for key, value in overrides.items() if value is not None})
+    """Settings from the environment, with explicit ``overrides`` (None values are ignored).
+
+    Raises:
+        ConfigError: A setting is invalid; the message names it and says why.
+    """
+    from pydantic import ValidationError
+
+    from server.errors import ConfigError
+
+    try:
+        return Settings(**{key: value for key, value in overrides.items() if value is not None})
+    except ValidationError as exc:
+        problems = "; ".join(
+            f"{'.'.join(str(p) for p in error['loc'])}: {error['msg']}" for error in exc.errors()
+        )
+        raise ConfigError(f"invalid setting: {problems}") from None

@@ -108,6 +108,11 @@ class TrialResult:
         demo: For ``record_demo`` specs, the episode arrays ``t``, ``q``, ``qdot``, ``gripper``,
             ``ee_pos`` (see ``server.sim.demos``), else None.
         number: The session's count of results so far, this one included (1, 2, ...).
+        timing: The simulation thread's pacing over the trial (None for a trial not run live):
+            ``ticks`` run, ``missed_ticks`` (finished after their deadline), ``skipped_ticks``
+            (dropped to catch up), ``wall_s``, ``real_time_factor`` (trial time over wall time),
+            ``rate_hz`` and ``input_to_pose_ms`` (each move from rest: message received to the
+            first pose frame pushed with it).
     """
 
     key: str
@@ -126,6 +131,7 @@ class TrialResult:
     ended_at: float
     demo: dict[str, np.ndarray] | None = None
     number: int = 0
+    timing: dict[str, Any] | None = None
 
     @property
     def interrupted(self) -> bool:
@@ -217,6 +223,10 @@ class _Prepared:
         self.last_end: dict[str, Any] | None = None
         self.result: TrialResult | None = None
         self.demo_rows: list[np.ndarray] = []
+        #: The session's (ticks, missed, skipped, perf_counter) when the running attempt started.
+        self.timing_start: tuple[int, int, int, float] | None = None
+        #: Input-to-pose latencies of the running attempt, in [s].
+        self.latencies: list[float] = []
 
 
 class LiveSession:
@@ -397,6 +407,9 @@ class LiveSession:
             prepared.started_monotonic = time.monotonic()
             prepared.demo_rows = []
             prepared.last_end = None
+            timing = self.timing
+            prepared.timing_start = (timing.ticks, timing.missed, timing.skipped, time.perf_counter())
+            prepared.latencies = []
             self._update_snapshot()
 
     def abort_trial(self) -> None:
@@ -474,6 +487,7 @@ class LiveSession:
             ended_at=time.time(),
             demo=demo,
             number=self._result_count + 1,
+            timing=self._trial_timing(prepared, float(status.trial_time_s)),
         )
         self._result_count += 1
         if interruption is None:
@@ -496,6 +510,23 @@ class LiveSession:
             self.executor.submit(deliver)
         else:
             deliver()
+
+    def _trial_timing(self, prepared: _Prepared, duration_s: float) -> dict[str, Any] | None:
+        """The pacing record of the attempt that just ended (see :attr:`TrialResult.timing`)."""
+        if prepared.timing_start is None:
+            return None
+        ticks, missed, skipped, started = prepared.timing_start
+        timing = self.timing
+        wall = time.perf_counter() - started
+        return {
+            "ticks": timing.ticks - ticks,
+            "missed_ticks": timing.missed - missed,
+            "skipped_ticks": timing.skipped - skipped,
+            "wall_s": round(wall, 4),
+            "real_time_factor": round(duration_s / wall, 4) if wall > 0 else None,
+            "rate_hz": self.rate_hz,
+            "input_to_pose_ms": [round(1000.0 * x, 3) for x in prepared.latencies],
+        }
 
     def mark_delivered(self, number: int, *, saved: bool) -> None:
         """Record that result ``number`` was stored (``saved``) or that storing it failed."""
@@ -594,6 +625,14 @@ class LiveSession:
             else [{"name": name, "done": False} for name in prepared.scene.task.subtask_names],
             "allow_reset": prepared.spec.allow_reset,
             "resets": sum(1 for e in prepared.loop.events if e.kind.startswith("reset")) if status.trial_active else 0,
+            # What a simulated participant observes in place of the rendered scene (the web server
+            # passes it on to simulated participants only): the arm's measured and target joint
+            # positions in [rad] and the seed of the scene's current episode.
+            "observation": {
+                "q": [round(float(v), 5) for v in prepared.scene.arm_q()],
+                "q_target": [round(float(v), 5) for v in prepared.loop.q_target],
+                "episode_seed": int(prepared.loop.episode_seed),
+            },
         }
         if last_result is not None:
             prepared.last_end = {
@@ -721,7 +760,10 @@ class LiveSession:
                 self.streamer.push()
                 self.last_push_at = time.perf_counter()
                 if self._move_received_at is not None:
-                    self.latencies.append(time.monotonic() - self._move_received_at)
+                    latency = time.monotonic() - self._move_received_at
+                    self.latencies.append(latency)
+                    if loop.status.trial_active:
+                        prepared.latencies.append(latency)
                     self._move_received_at = None
         if push and self.on_push is not None:
             self.on_push(self)

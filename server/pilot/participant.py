@@ -16,12 +16,18 @@ what the stick does, it *probes the action map* at the current state. Every deci
 
 Its skill is set by :class:`ParticipantSkill`: reaction delay, input noise, input (decision) rate and
 willingness to switch modes. Everything random comes from its seeded generator.
+
+What the participant sees is a :class:`TrialWorld`: :class:`LoopWorld` for a loop it drives in the
+same process (the headless pilot and the screen), or the realtime pilot's view of a session on a
+running server, built from the status messages of the participant's input websocket
+(:class:`server.pilot.realtime.RemoteWorld`).
 """
 
 from __future__ import annotations
 
 from collections import deque
 from dataclasses import dataclass, field
+from typing import Protocol
 
 import numpy as np
 
@@ -70,6 +76,94 @@ class ParticipantSkill:
     max_resets: int = 3
 
 
+class TrialWorld(Protocol):
+    """What a simulated participant perceives of the trial it drives, and the map it probes.
+
+    Attributes:
+        action_map: The map that turns its stick into joint velocities (it probes it).
+        robot_name: The arm, for the participant's own forward kinematics.
+        rate_hz: How often :meth:`SimulatedParticipant.command` is called, in [Hz].
+    """
+
+    action_map: ActionMap
+    robot_name: str
+    rate_hz: float
+
+    @property
+    def trial_active(self) -> bool: ...
+
+    @property
+    def trial_time_s(self) -> float: ...
+
+    @property
+    def mode(self) -> int:
+        """The map mode the participant believes it is in."""
+        ...
+
+    @property
+    def episode_seed(self) -> int:
+        """Changes with every reset of the scene (a new episode needs a new plan)."""
+        ...
+
+    def q_target(self) -> np.ndarray:
+        """The arm's target joint positions in [rad] (the state the map acts on)."""
+        ...
+
+    def ee_pose(self) -> tuple[np.ndarray, np.ndarray]:
+        """The end effector's position in [m] and rotation matrix, as the participant sees them."""
+        ...
+
+    def plan(self, rng: np.random.Generator) -> list[Waypoint]:
+        """The task's subgoals for the current episode, from the scene as the episode began."""
+        ...
+
+    def note_mode_press(self) -> None:
+        """The participant pressed the mode button (a world with delayed observations uses it)."""
+        ...
+
+
+class LoopWorld:
+    """A :class:`TrialWorld` on a :class:`ControlLoop` in the same process: perfect observation."""
+
+    def __init__(self, loop: ControlLoop) -> None:
+        if loop.action_map is None:
+            raise ValueError("a simulated participant needs a loop with an action map")
+        self.loop = loop
+        self.action_map = loop.action_map
+        self.robot_name = loop.scene.robot_name
+        self.rate_hz = loop.config.rate_hz
+        self._ee = loop.scene.handles.ee_site_id
+
+    @property
+    def trial_active(self) -> bool:
+        return self.loop.status.trial_active
+
+    @property
+    def trial_time_s(self) -> float:
+        return self.loop.status.trial_time_s
+
+    @property
+    def mode(self) -> int:
+        return self.loop.mode
+
+    @property
+    def episode_seed(self) -> int:
+        return self.loop.episode_seed
+
+    def q_target(self) -> np.ndarray:
+        return self.loop.q_target.copy()
+
+    def ee_pose(self) -> tuple[np.ndarray, np.ndarray]:
+        data = self.loop.scene.data
+        return data.site_xpos[self._ee].copy(), data.site_xmat[self._ee].reshape(3, 3).copy()
+
+    def plan(self, rng: np.random.Generator) -> list[Waypoint]:
+        return list(self.loop.scene.task.expert_plan(self.loop.scene.data, rng))
+
+    def note_mode_press(self) -> None:
+        pass
+
+
 @dataclass
 class _Subgoal:
     waypoint: Waypoint
@@ -89,25 +183,27 @@ class ParticipantLog:
 
 
 class SimulatedParticipant:
-    """Drives a :class:`ControlLoop` through its :class:`Command` input only.
+    """Produces the :class:`Command` input for a trial, one per tick, from what it perceives.
 
     Args:
-        loop: The loop to drive (its scene, task and action map are what the participant sees).
+        world: What it drives: a :class:`ControlLoop` (wrapped in a :class:`LoopWorld`) or any
+            :class:`TrialWorld`.
         seed: Seeds the participant's noise.
         skill: Skill parameters.
     """
 
-    def __init__(self, loop: ControlLoop, *, seed: int, skill: ParticipantSkill | None = None) -> None:
-        if loop.action_map is None:
-            raise ValueError("a simulated participant needs a loop with an action map")
-        self.loop = loop
-        self.map: ActionMap = loop.action_map
+    def __init__(self, world: ControlLoop | TrialWorld, *, seed: int, skill: ParticipantSkill | None = None) -> None:
+        if isinstance(world, ControlLoop):
+            world = LoopWorld(world)
+        self.world = world
+        self.map: ActionMap = world.action_map
         self.skill = skill or ParticipantSkill()
         self.rng = np.random.default_rng([seed, 7])
-        self.kinematics = RobotKinematics(loop.scene.robot_name)
+        self.kinematics = RobotKinematics(world.robot_name)
         self.log = ParticipantLog()
-        self._decide_every = max(1, int(round(loop.config.rate_hz / self.skill.input_rate_hz)))
-        delay_ticks = int(round(self.skill.reaction_delay_s * loop.config.rate_hz))
+        self.tick_s = 1.0 / world.rate_hz
+        self._decide_every = max(1, int(round(world.rate_hz / self.skill.input_rate_hz)))
+        delay_ticks = int(round(self.skill.reaction_delay_s * world.rate_hz))
         self._pipeline: deque[Command] = deque([Command()] * delay_ticks)
         self._ticks = 0
         self._axes = (0.0, 0.0)
@@ -125,13 +221,12 @@ class SimulatedParticipant:
     # ---- plan ------------------------------------------------------------------------------------
 
     def _replan(self) -> None:
-        data = self.loop.scene.data
-        rng = np.random.default_rng([self.loop.episode_seed, 3])
+        seed = self.world.episode_seed
         self._plan = [
             _Subgoal(w, None if w.rotation is None else np.asarray(w.rotation, dtype=float))
-            for w in self.loop.scene.task.expert_plan(data, rng)
+            for w in self.world.plan(np.random.default_rng([seed, 3]))
         ]
-        self._episode_seed = self.loop.episode_seed
+        self._episode_seed = seed
         self._best_error = np.inf
         self._since_progress = 0
 
@@ -199,9 +294,9 @@ class SimulatedParticipant:
         return candidates[best], float(scores[best])
 
     def _decide(self) -> None:
-        loop = self.loop
-        status = loop.status
-        if self._episode_seed != loop.episode_seed or not self._plan:
+        world = self.world
+        tick_s = self.tick_s
+        if self._episode_seed != world.episode_seed or not self._plan:
             self._replan()
         self._press_mode = False
         self._press_reset = False
@@ -210,10 +305,7 @@ class SimulatedParticipant:
             return
         goal = self._plan[0]
         self._gripper = float(goal.waypoint.gripper)
-        data = loop.scene.data
-        ee = loop.scene.handles.ee_site_id
-        position = data.site_xpos[ee].copy()
-        rotation = data.site_xmat[ee].reshape(3, 3).copy()
+        position, rotation = world.ee_pose()
         now = self._pose_error(position, rotation, goal)
         reached = float(np.linalg.norm(np.asarray(goal.waypoint.position) - position)) <= max(
             goal.waypoint.tolerance_m, 0.012
@@ -221,7 +313,7 @@ class SimulatedParticipant:
         if reached:
             goal.held_ticks += self._decide_every
             self._axes = (0.0, 0.0)
-            if goal.held_ticks * loop.tick_s >= max(goal.waypoint.hold_s, 0.3):
+            if goal.held_ticks * tick_s >= max(goal.waypoint.hold_s, 0.3):
                 self._plan.pop(0)
                 self.log.subgoals_reached += 1
                 self._best_error = np.inf
@@ -235,38 +327,40 @@ class SimulatedParticipant:
         else:
             self._since_progress += self._decide_every
         if (
-            self._since_progress * loop.tick_s > self.skill.stuck_after_s
+            self._since_progress * tick_s > self.skill.stuck_after_s
             and self.log.resets < self.skill.max_resets
         ):
             self._press_reset = True
             self.log.resets += 1
-            self.log.events.append(f"reset at {status.trial_time_s:.1f}s")
+            self.log.events.append(f"reset at {world.trial_time_s:.1f}s")
             self._since_progress = 0
             self._axes = (0.0, 0.0)
             return
 
-        q = loop.q_target.copy()
-        if self._target_mode is not None and self._target_mode != loop.mode:
+        q = world.q_target()
+        mode = world.mode
+        if self._target_mode is not None and self._target_mode != mode:
             # Still pressing through the modes towards the one chosen; release between presses.
             self._press_mode = not self._last_pressed
             self._last_pressed = self._press_mode
             if self._press_mode:
                 self.log.mode_presses += 1
+                world.note_mode_press()
             self._axes = (0.0, 0.0)
             return
         if self._target_mode is not None:
             self._mode_since = self._ticks  # arrived in the chosen mode
         self._target_mode = None
         self._last_pressed = False
-        options = {loop.mode: self._best_action(q, loop.mode, goal)}
+        options = {mode: self._best_action(q, mode, goal)}
         if self.map.n_modes > 1:
-            for mode in range(self.map.n_modes):
-                if mode != loop.mode:
-                    options[mode] = self._best_action(q, mode, goal)
+            for other in range(self.map.n_modes):
+                if other != mode:
+                    options[other] = self._best_action(q, other, goal)
             best_mode = max(options, key=lambda m: options[m][1])
             best_gain = options[best_mode][1]
-            current_gain = options[loop.mode][1]
-            dwelt = (self._ticks - self._mode_since) * loop.tick_s >= self.skill.min_dwell_s
+            current_gain = options[mode][1]
+            dwelt = (self._ticks - self._mode_since) * tick_s >= self.skill.min_dwell_s
             useless = current_gain <= 1e-4
             if (
                 best_gain > 1e-4
@@ -277,16 +371,17 @@ class SimulatedParticipant:
                 self._press_mode = True
                 self._last_pressed = True
                 self.log.mode_presses += 1
+                world.note_mode_press()
                 self._axes = (0.0, 0.0)
                 return
-        action = options[loop.mode][0]
+        action = options[mode][0]
         noisy = action + self.rng.normal(0.0, self.skill.input_noise, 2)
         self._axes = (float(np.clip(noisy[0], -1.0, 1.0)), float(np.clip(noisy[1], -1.0, 1.0)))
         self.log.decisions += 1
 
     def command(self) -> Command:
         """This tick's input (call once per tick, before the loop ticks)."""
-        if self._ticks % self._decide_every == 0 and self.loop.status.trial_active:
+        if self._ticks % self._decide_every == 0 and self.world.trial_active:
             self._decide()
             # A press lasts one decision period: held on this tick, released on the next ones.
             fresh = Command(

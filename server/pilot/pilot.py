@@ -65,13 +65,11 @@ def run_pilot(
     started = time.perf_counter()
     try:
         with factory() as db:
-            study = studies.create_study(
-                db, protocol, source, actor="pilot", seed=seed, name=study_name or f"{protocol.name}-pilot-{seed}"
+            study, enrolled = create_pilot_study(
+                db, protocol, source, participants=participants, seed=seed, name=study_name,
+                base_url="http://pilot.invalid", mode="headless",
             )
             report = PilotReport(study_id=study.id, study_name=study.name)
-            enrolled = enrolment.enroll(
-                db, study, participants, actor="pilot", base_url="http://pilot.invalid", simulated=True
-            )
         for index, entry in enumerate(enrolled):
             with factory() as db:
                 participant = enrolment.participant_by_token(db, entry.token)
@@ -84,6 +82,17 @@ def run_pilot(
         engine.dispose()
     report.wall_s = time.perf_counter() - started
     return report
+
+
+def create_pilot_study(db, protocol, source: str, *, participants: int, seed: int, name: str | None,
+                       base_url: str, mode: str):
+    """Create the pilot's study (named ``<protocol>-pilot-<seed>`` unless ``name`` is given, with
+    ``-realtime`` for a realtime run) and enrol its simulated participants; returns the study and
+    the enrolment entries (codes, tokens, links under ``base_url``)."""
+    default = f"{protocol.name}-pilot-{seed}" + ("-realtime" if mode == "realtime" else "")
+    study = studies.create_study(db, protocol, source, actor="pilot", seed=seed, name=name or default)
+    enrolled = enrolment.enroll(db, study, participants, actor="pilot", base_url=base_url, simulated=True)
+    return study, enrolled
 
 
 def _run_participant(db, factory, participant, report, checkpoint_dir, skill, seed, log) -> None:

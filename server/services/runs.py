@@ -344,6 +344,7 @@ def end_trial(
     success: bool | None = None,
     metrics: Mapping[str, Any] | None = None,
     events: Sequence[EventRecord] = (),
+    timing: Mapping[str, Any] | None = None,
 ) -> Trial:
     """Finish a running trial, which finishes its step. Repeating the call returns the trial.
 
@@ -354,6 +355,7 @@ def end_trial(
         success: Whether the task was completed; defaults to ``end_reason == "success"``.
         metrics: Task-specific numbers to keep with the trial.
         events: Last events to store in the same transaction (such as ``trial_end``).
+        timing: A live trial's pacing record (ticks, missed deadlines, real-time factor, latency).
     """
     if end_reason not in END_REASONS:
         raise ConflictError(f"unknown end reason {end_reason!r}; reasons: {', '.join(END_REASONS)}")
@@ -375,18 +377,21 @@ def end_trial(
         trial.outcome = outcome
         trial.duration_s = float(duration_s)
         trial.metrics = dict(metrics) if metrics else None
+        trial.timing = dict(timing) if timing else None
         trial.ended_at = utcnow()
         _finish_step(db, participant, plan_of(participant), trial.step_key, f"trial:{trial.id}")
     return trial
 
 
-def interrupt_trial(db: Session, trial: Trial) -> Trial:
+def interrupt_trial(db: Session, trial: Trial, *, timing: Mapping[str, Any] | None = None) -> Trial:
     """Flag a running trial as interrupted (for example when the live session crashed)."""
     with committing(db):
         trial = _lock_trial(db, trial.id)
         if trial.status == "running":
             trial.status = "interrupted"
             trial.ended_at = utcnow()
+            if timing:
+                trial.timing = dict(timing)
     return trial
 
 

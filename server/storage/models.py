@@ -255,6 +255,9 @@ class Trial(Base):
     outcome: Mapped[str | None] = mapped_column(String(32))
     duration_s: Mapped[float | None] = mapped_column(Float)
     metrics: Mapped[dict[str, Any] | None] = mapped_column(JSON)
+    #: A live trial's pacing record (see ``server.live.session.TrialResult.timing``); None for
+    #: trials run headless.
+    timing: Mapped[dict[str, Any] | None] = mapped_column(JSON)
     started_at: Mapped[dt.datetime] = mapped_column(Timestamp, default=utcnow)
     ended_at: Mapped[dt.datetime | None] = mapped_column(Timestamp)
 

@@ -18,9 +18,6 @@ from collections.abc import AsyncIterator
 from fastapi import FastAPI
 from starlette.concurrency import run_in_threadpool
 
-#: Live sessions one server holds at once (each a scene, a 100 Hz thread and a viser server).
-DEFAULT_MAX_SESSIONS = 8
-
 
 def include_web(app: FastAPI) -> None:
     """Add the participant and dashboard routers to ``app``."""
@@ -36,7 +33,7 @@ async def web_lifespan(app: FastAPI, *, max_sessions: int | None = None) -> Asyn
 
     Args:
         max_sessions: Session slots; defaults to ``app.state.max_live_sessions`` when set, else
-            :data:`DEFAULT_MAX_SESSIONS`.
+            the settings' ``max_live_sessions``.
 
     Each session runs in a process of its own (``app.state.live_isolation = "thread"`` keeps them
     in the server's process, which holds fewer sessions at 100 Hz).
@@ -45,7 +42,7 @@ async def web_lifespan(app: FastAPI, *, max_sessions: int | None = None) -> Asyn
     from server.web.runtime import WebRuntime
 
     if max_sessions is None:
-        max_sessions = int(getattr(app.state, "max_live_sessions", DEFAULT_MAX_SESSIONS))
+        max_sessions = int(getattr(app.state, "max_live_sessions", app.state.settings.max_live_sessions))
     isolation = getattr(app.state, "live_isolation", "process")
     manager = SessionManager(max_sessions=max_sessions, isolation=isolation)
     manager.start()
@@ -57,4 +54,4 @@ async def web_lifespan(app: FastAPI, *, max_sessions: int | None = None) -> Asyn
         await run_in_threadpool(manager.stop)
 
 
-__all__ = ["DEFAULT_MAX_SESSIONS", "include_web", "web_lifespan"]
+__all__ = ["include_web", "web_lifespan"]

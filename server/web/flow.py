@@ -168,7 +168,7 @@ def store_result(session_factory: Callable[[], Session], trial_id: int, result: 
             runs.append_ticks(db, trial, seq, batch)
         if result.interrupted:
             runs.record_events(db, trial, events)
-            runs.interrupt_trial(db, trial)
+            runs.interrupt_trial(db, trial, timing=result.timing)
             return
         runs.end_trial(
             db,
@@ -179,4 +179,5 @@ def store_result(session_factory: Callable[[], Session], trial_id: int, result: 
             success=result.success,
             metrics={k: float(v) for k, v in result.metrics.items()} or None,
             events=events,
+            timing=result.timing,
         )

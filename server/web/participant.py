@@ -400,7 +400,8 @@ async def input_socket(websocket: WebSocket, token: str) -> None:
     visit_id = await run_in_threadpool(runtime.open_visit, participant.id)
     binding.visit_id = visit_id
 
-    sender = asyncio.create_task(_send_status(websocket, runtime, binding))
+    # Simulated participants (pilot runs) also receive the observation that replaces the scene.
+    sender = asyncio.create_task(_send_status(websocket, runtime, binding, observe=bool(participant.simulated)))
     limiter = RateLimiter(rate_hz=120.0, burst=40.0)
     held_start = False
     try:
@@ -454,8 +455,13 @@ async def _start_or_finish(runtime: WebRuntime, binding) -> None:
         log.warning("start/finish refused: %s", exc)
 
 
-def participant_status(snapshot: dict[str, Any], input_lost: bool) -> dict[str, Any]:
-    """What the HUD may see of a session's snapshot: neutral labels and progress only."""
+def participant_status(snapshot: dict[str, Any], input_lost: bool, *, observe: bool = False) -> dict[str, Any]:
+    """What the HUD may see of a session's snapshot: neutral labels and progress only.
+
+    With ``observe`` (a simulated participant's connection, never a person's) the status also
+    carries the session's ``observation``: the arm's joint positions and the episode's seed, which
+    stand in for the rendered scene that a person looks at.
+    """
     allowed = ("state", "label", "connected", "time_left_s", "time_limit_s", "mode", "n_modes",
                "mode_label", "subtasks", "allow_reset", "key")
     status = {key: snapshot[key] for key in allowed if key in snapshot}
@@ -464,15 +470,19 @@ def participant_status(snapshot: dict[str, Any], input_lost: bool) -> dict[str, 
         status["last_end"] = {key: last_end.get(key) for key in
                               ("key", "reason", "interrupted", "interruption", "success", "saved", "error")}
     status["input_lost"] = input_lost
+    if observe and "observation" in snapshot:
+        status["observation"] = snapshot["observation"]
     return status
 
 
-async def _send_status(websocket: WebSocket, runtime: WebRuntime, binding) -> None:
+async def _send_status(websocket: WebSocket, runtime: WebRuntime, binding, *, observe: bool) -> None:
     last = None
     while True:
         snapshot = binding.session.snapshot()
         sample = binding.session.input.sample()
-        status = participant_status(snapshot, input_lost=bool(sample.watchdog and sample.age_s is not None))
+        status = participant_status(
+            snapshot, input_lost=bool(sample.watchdog and sample.age_s is not None), observe=observe
+        )
         text = json.dumps({"type": "status", "status": status})
         if text != last:
             await websocket.send_text(text)
