@@ -38,6 +38,21 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.set_defaults(func=cmd_pilot)
 
     p = subparsers.add_parser(
+        "bench-pilot",
+        help="benchmark: concurrent simulated participants against a served study",
+        description=(
+            "For each participant count: start `teleop-study serve` in its own process on a fresh "
+            "SQLite database, run `pilot --realtime` of PROTOCOL with that many simulated "
+            "participants at once, and report missed tick deadlines, real-time factor and "
+            "input-to-pose latency (at the server and at the client). Prints JSON."
+        ),
+    )
+    p.add_argument("--protocol", default=None, help="protocol YAML (default the demo study's)")
+    p.add_argument("--participants", type=int, nargs="+", default=[4], help="participant counts to run (default 4)")
+    p.add_argument("--seed", type=int, default=0, help="study seed (default 0)")
+    p.set_defaults(func=cmd_bench_pilot)
+
+    p = subparsers.add_parser(
         "screen",
         help="screen a map with simulated participants against cartesian_ms",
         description=(
@@ -175,4 +190,22 @@ def _realtime(args: argparse.Namespace, settings, log) -> int:
         if figures.get("n"):
             print(f"  input to pose at the {where}: p50 {figures['p50']} ms, p95 {figures['p95']} ms, "
                   f"p99 {figures['p99']} ms over {figures['n']} moves from rest")
+    return 0
+
+
+def cmd_bench_pilot(args: argparse.Namespace) -> int:
+    import sys
+
+    from server.core.config import get_settings
+    from server.pilot.realtime import benchmark
+
+    protocol = args.protocol or get_settings().demo_protocol
+    if min(args.participants) < 1:
+        raise ConfigError(f"--participants must all be at least 1, got {args.participants}")
+    runs = []
+    for n in args.participants:
+        runs.append(benchmark(protocol, participants=n, seed=args.seed,
+                              log=lambda line: print(line, file=sys.stderr)))
+        print(json.dumps(runs[-1]), file=sys.stderr)
+    print(json.dumps(runs, indent=2))
     return 0
