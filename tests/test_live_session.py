@@ -100,6 +100,31 @@ def test_a_disconnect_interrupts_the_running_trial(session, results):
     assert session.snapshot()["state"] == "running"
 
 
+def test_every_attempt_carries_the_session_timing_over_it(session, results):
+    session.connect()
+    drive(session, (0.0, 0.0), 0.15)  # connected and ticking, but no trial yet
+    session.start_trial()
+    drive(session, (0.0, 1.0), 0.3)
+    session.end_trial()
+    result = results.wait()
+    timing = result.timing
+    # Counted over the attempt only (the session ticked before it started, while connected).
+    assert timing["ticks"] == pytest.approx(result.duration_s * 100, abs=2)
+    assert session.counters()["ticks"] > timing["ticks"]
+    assert 0 <= timing["missed_ticks"] <= timing["ticks"] and timing["skipped_ticks"] >= 0
+    assert timing["wall_s"] == pytest.approx(result.duration_s, abs=0.2)
+    assert timing["real_time_factor"] == pytest.approx(result.duration_s / timing["wall_s"], rel=0.01)
+    assert timing["input_to_pose_ms"] == []  # nothing is streamed without a viewer server
+    # An interrupted attempt carries its own record too.
+    session.load(SPEC)
+    session.start_trial()
+    drive(session, (0.0, 0.0), 0.1)
+    session.disconnect()
+    interrupted = results.wait()
+    assert interrupted.interrupted
+    assert interrupted.timing["ticks"] == pytest.approx(interrupted.duration_s * 100, abs=2)
+
+
 def test_silence_interrupts_the_trial_after_interrupt_after_s(session, results):
     session.connect()
     session.start_trial()

@@ -13,6 +13,7 @@ from server.cli import main
 from server.control.loop import ControlLoop, LoopConfig
 from server.pilot.participant import ParticipantSkill, SimulatedParticipant, run_simulated_trial
 from server.sim.scene import Scene
+from server.sim.tasks import task_names
 
 
 def trial(task: str, map_name: str, seed: int, skill: ParticipantSkill | None = None, limit: float | None = None):
@@ -29,6 +30,17 @@ def test_finishes_a_task_with_cartesian_mode_switching(task, seed):
     assert result.success and result.end_reason == "success"
     assert result.mode_switches >= 2, "the task needs more than one mode, so the participant switched"
     assert all(result.loop.status.subtasks.values())
+
+
+@pytest.mark.parametrize("task", task_names())
+def test_finishes_every_shipped_task_with_cartesian_mode_switching_often(task):
+    # Two of three participants within the task's own time limit is often enough to screen with.
+    successes = []
+    for seed in (0, 1, 2):
+        successes.append(trial(task, "cartesian_ms", seed).success)
+        if sum(successes) == 2:
+            break
+    assert sum(successes) >= 2, f"{task}: successes {successes}"
 
 
 def test_only_the_stick_and_buttons_are_used():

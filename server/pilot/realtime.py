@@ -22,8 +22,11 @@ Measured along the way:
 * at the server, per trial (``trials.timing``): ticks, ticks that missed their deadline, ticks
   skipped to catch up, the real-time factor, and the input-to-pose latency of every move from
   rest (message received → first pose frame pushed with it);
-* at the client: the same latency end to end (message sent → the viewer frame that shows the arm
-  moving, received through the proxy).
+* at the client: the same latency end to end (message sent → the first viewer frame, received
+  through the proxy, in which the scene moved by more than :data:`MOVE_THRESHOLD_M`; a gentle
+  first deflection can take one more 30 ms frame to get there), and how late the client's own
+  send loop ran (``client_send_lag_ms``: all participants share one event loop, and their
+  decisions delay each other's frames).
 """
 
 from __future__ import annotations
@@ -188,6 +191,9 @@ class TrialRecord:
     subgoals_reached: int = 0
     mode_presses: int = 0
     resets: int = 0
+    #: How late the client's own send loop woke against its 30 Hz schedule, in [s] (the client's
+    #: share of the client-side latency: decisions of all participants share one event loop).
+    send_lag_s: list[float] = field(default_factory=list)
 
 
 @dataclass
@@ -298,6 +304,8 @@ class _Participant:
                     record.end = end
                     done.set()
                     return
+            failure.append(f"the server closed the input connection (code {ws.close_code}: {ws.close_reason or 'no reason'})")
+            done.set()
 
         async def watch_viewer() -> None:
             from server.live.frames import decode_frame, pose_updates
@@ -396,7 +404,9 @@ class _Participant:
                     delay = next_at - time.perf_counter()
                     if delay > 0:
                         await asyncio.sleep(delay)
+                        record.send_lag_s.append(max(0.0, time.perf_counter() - next_at))
                     else:
+                        record.send_lag_s.append(-delay)
                         next_at = time.perf_counter()  # behind: send now and keep the cadence from here
                         await asyncio.sleep(0)
             finally:
@@ -600,6 +610,7 @@ def _summarize(db, study_id: int, records: list[TrialRecord]) -> tuple[dict[str,
         } if rtf else None,
         "input_to_pose_server_ms": _percentiles_ms(server_ms),
         "input_to_pose_client_ms": _percentiles_ms(client_ms),
+        "client_send_lag_ms": _percentiles_ms([1000.0 * x for r in records for x in r.send_lag_s]),
         "latency_probes": sum(r.probes for r in records),
         "messages_sent": sum(r.messages_sent for r in records),
     }

@@ -74,6 +74,8 @@ TRIAL_COLUMNS = (
     "joystick_ldlj",
     "robot_sparc",
     "robot_ldlj",
+    "missed_ticks",
+    "real_time_factor",
 )
 SURVEY_COLUMNS = ("study", "participant", "cohort", "task", "condition", "instrument", "item", "score")
 # Last column of trials.csv and surveys.csv: true for the data of simulated (pilot) participants.
@@ -297,6 +299,8 @@ def _trial_row(keys: dict[str, Any], trial: Trial, events: list[Event], ticks: p
         resets_voluntary=sum(e.kind == "reset_voluntary" for e in events),
         resets_involuntary=sum(e.kind == "reset_involuntary" for e in events),
         mode_switches=sum(e.kind == "mode_switch" for e in events),
+        missed_ticks=(trial.timing or {}).get("missed_ticks"),
+        real_time_factor=(trial.timing or {}).get("real_time_factor"),
     )
     metrics: dict[str, float] = {}
     if ticks is not None and len(ticks):
@@ -400,6 +404,10 @@ trials.csv - one row per finished trial
     closer to 0 is smoother) of the joystick deflection speed and of the end-effector speed.
   joystick_sparc, joystick_ldlj, robot_sparc, robot_ldlj: SPARC and the log dimensionless jerk of
     the same two speed profiles (analysis/metrics.py documents both).
+  missed_ticks: control ticks of the trial that finished after their deadline on the server
+    (empty for trials not run live, such as a headless pilot's).
+  real_time_factor: the trial's simulated time over its wall time on the server (1.0 when the
+    simulation kept pace; empty for trials not run live).
   simulated: true for a simulated participant of a `teleop-study pilot` run, false for a person.
 
 surveys.csv - one row per answered item
