@@ -7,3 +7,4 @@ echo "# load average: $(cut -d' ' -f1-3 /proc/loadavg)"
 "$BIN/teleop-study" bench-stream --frames 1000
 "$BIN/teleop-study" bench-latency --probes 200
 "$BIN/teleop-study" bench-sessions --sessions 4 6 8 --seconds 20
+"$BIN/teleop-study" bench-pilot --participants 1 4 8

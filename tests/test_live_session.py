@@ -115,6 +115,8 @@ def test_every_attempt_carries_the_session_timing_over_it(session, results):
     assert timing["wall_s"] == pytest.approx(result.duration_s, abs=0.2)
     assert timing["real_time_factor"] == pytest.approx(result.duration_s / timing["wall_s"], rel=0.01)
     assert timing["input_to_pose_ms"] == []  # nothing is streamed without a viewer server
+    assert len(timing["missed_at_s"]) <= timing["missed_ticks"]
+    assert all(0.0 <= t <= result.duration_s for t in timing["missed_at_s"])
     # An interrupted attempt carries its own record too.
     session.load(SPEC)
     session.start_trial()
@@ -123,6 +125,26 @@ def test_every_attempt_carries_the_session_timing_over_it(session, results):
     interrupted = results.wait()
     assert interrupted.interrupted
     assert interrupted.timing["ticks"] == pytest.approx(interrupted.duration_s * 100, abs=2)
+
+
+def test_ticks_that_overrun_their_deadline_are_counted_and_timed(session, results):
+    session.connect()
+    session.start_trial()
+    loop = session._prepared.loop
+    original = loop.tick
+
+    def slow_tick(*args, **kwargs):  # a tick that takes 15 ms cannot keep a 10 ms schedule
+        time.sleep(0.015)
+        return original(*args, **kwargs)
+
+    loop.tick = slow_tick
+    drive(session, (0.0, 0.0), 0.6)
+    session.end_trial()
+    timing = results.wait().timing
+    assert timing["missed_ticks"] >= timing["ticks"] - 2 > 10
+    assert timing["skipped_ticks"] > 0, "falling ever further behind, the thread skips ahead"
+    assert timing["real_time_factor"] < 0.9
+    assert timing["missed_at_s"] == sorted(timing["missed_at_s"]) and len(timing["missed_at_s"]) >= 10
 
 
 def test_silence_interrupts_the_trial_after_interrupt_after_s(session, results):

@@ -183,3 +183,18 @@ def test_the_cli_names_a_server_on_another_database(served, tmp_path, capsys):
                  "--url", server.url, "--json"])
     assert code == 2
     assert "serves another database" in capsys.readouterr().err
+
+
+def test_the_benchmark_serves_the_protocol_in_a_process_of_its_own(tmp_path):
+    from server.pilot.realtime import benchmark
+
+    protocol = tmp_path / "bench.yaml"
+    protocol.write_text(PROTOCOL.replace("name: realtime_test", "name: bench_test"))
+    result = benchmark(protocol, participants=1, seed=3)
+    load = result["load"]
+    assert result["participants"] == 1 and load["participants"] == 1
+    assert load["trials_completed"] == 1 and load["trials_with_timing"] == 1
+    assert load["ticks"] > 100 and 0 <= load["missed_ticks"] <= load["ticks"]
+    assert load["missed_in_first_second"] + load["missed_in_last_second"] <= load["missed_ticks"]
+    assert load["real_time_factor"]["min"] > 0
+    assert load["input_to_pose_server_ms"]["n"] > 0 and load["client_send_lag_ms"]["n"] > 100

@@ -111,8 +111,9 @@ class TrialResult:
         timing: The simulation thread's pacing over the trial (None for a trial not run live):
             ``ticks`` run, ``missed_ticks`` (finished after their deadline), ``skipped_ticks``
             (dropped to catch up), ``wall_s``, ``real_time_factor`` (trial time over wall time),
-            ``rate_hz`` and ``input_to_pose_ms`` (each move from rest: message received to the
-            first pose frame pushed with it).
+            ``rate_hz``, ``input_to_pose_ms`` (each move from rest: message received to the
+            first pose frame pushed with it) and ``missed_at_s`` (the trial time of each missed
+            tick, the first 500).
     """
 
     key: str
@@ -227,6 +228,8 @@ class _Prepared:
         self.timing_start: tuple[int, int, int, float] | None = None
         #: Input-to-pose latencies of the running attempt, in [s].
         self.latencies: list[float] = []
+        #: Trial times [s] of the running attempt's ticks that missed their deadline (the first 500).
+        self.missed_at: list[float] = []
 
 
 class LiveSession:
@@ -410,6 +413,7 @@ class LiveSession:
             timing = self.timing
             prepared.timing_start = (timing.ticks, timing.missed, timing.skipped, time.perf_counter())
             prepared.latencies = []
+            prepared.missed_at = []
             self._update_snapshot()
 
     def abort_trial(self) -> None:
@@ -526,6 +530,7 @@ class LiveSession:
             "real_time_factor": round(duration_s / wall, 4) if wall > 0 else None,
             "rate_hz": self.rate_hz,
             "input_to_pose_ms": [round(1000.0 * x, 3) for x in prepared.latencies],
+            "missed_at_s": list(prepared.missed_at),
         }
 
     def mark_delivered(self, number: int, *, saved: bool) -> None:
@@ -693,6 +698,8 @@ class LiveSession:
                 timing.tick_samples.append(duration)
             if finished > next_deadline:
                 timing.missed += 1
+                if prepared.loop.status.trial_active and len(prepared.missed_at) < 500:
+                    prepared.missed_at.append(round(prepared.loop.status.trial_time_s, 2))
                 behind = int((finished - next_deadline) / self.tick_s)
                 if behind >= self.max_catch_up:
                     # Too far behind to catch up without a burst: skip ahead, count the lost ticks.

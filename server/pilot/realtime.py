@@ -65,6 +65,8 @@ REST_BEFORE_PROBE_S = 0.25
 MOVE_THRESHOLD_M = 5e-5
 #: A latency probe not answered by a moving frame within this time is counted as lost, in [s].
 PROBE_TIMEOUT_S = 1.0
+#: The load summary counts the missed deadlines this close to a trial's start and end, in [s].
+EDGE_S = 1.0
 #: Most attempts at one trial step (interrupted ones are repeated) before giving up.
 MAX_ATTEMPTS = 3
 
@@ -585,6 +587,7 @@ def _summarize(db, study_id: int, records: list[TrialRecord]) -> tuple[dict[str,
     ticks = missed = skipped = 0
     rtf: list[float] = []
     server_ms: list[float] = []
+    missed_at_start = missed_at_end = 0
     for trial in trials:
         if trial.status == "completed" and trial.phase == "test":
             successes[trial.condition].append(bool(trial.success))
@@ -595,6 +598,10 @@ def _summarize(db, study_id: int, records: list[TrialRecord]) -> tuple[dict[str,
         if timing.get("real_time_factor") is not None:
             rtf.append(float(timing["real_time_factor"]))
         server_ms.extend(float(x) for x in timing.get("input_to_pose_ms", ()))
+        times = [float(t) for t in timing.get("missed_at_s", ())]
+        missed_at_start += sum(t < EDGE_S for t in times)
+        if trial.duration_s is not None:
+            missed_at_end += sum(t >= EDGE_S and t > trial.duration_s - EDGE_S for t in times)
     client_ms = [1000.0 * x for r in records for x in r.client_latencies_s]
     load = {
         "trials": len(trials),
@@ -605,6 +612,8 @@ def _summarize(db, study_id: int, records: list[TrialRecord]) -> tuple[dict[str,
         "missed_ticks": missed,
         "missed_fraction": round(missed / ticks, 5) if ticks else None,
         "skipped_ticks": skipped,
+        "missed_in_first_second": missed_at_start,
+        "missed_in_last_second": missed_at_end,
         "real_time_factor": {
             "min": round(min(rtf), 4), "median": round(float(np.median(rtf)), 4), "max": round(max(rtf), 4)
         } if rtf else None,
