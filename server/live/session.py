@@ -138,6 +138,42 @@ class TrialResult:
     def interrupted(self) -> bool:
         return self.interruption is not None
 
+    @classmethod
+    def from_loop(
+        cls,
+        spec: TrialSpec,
+        loop: ControlLoop,
+        *,
+        interruption: Interruption | None,
+        mode_labels: list[str],
+        started_at: float,
+        ticks: dict[str, np.ndarray],
+        demo: dict[str, np.ndarray] | None = None,
+        number: int = 0,
+        timing: dict[str, Any] | None = None,
+    ) -> TrialResult:
+        """The result of the trial that ``loop`` has just ended (its status and events as they stand)."""
+        status = loop.status
+        return cls(
+            key=spec.key,
+            spec=spec,
+            end_reason=status.end_reason or "aborted",
+            interruption=interruption,
+            success=bool(status.success) and interruption is None,
+            outcome=status.outcome,
+            duration_s=float(status.trial_time_s),
+            subtasks=dict(status.subtasks),
+            metrics=dict(status.metrics),
+            events=[e.as_dict() for e in loop.events],
+            ticks=ticks,
+            mode_labels=mode_labels,
+            started_at=started_at,
+            ended_at=time.time(),
+            demo=demo,
+            number=number,
+            timing=timing,
+        )
+
 
 @dataclass(frozen=True)
 class SceneInfo:
@@ -474,21 +510,13 @@ class LiveSession:
                 "gripper": rows[:, 1 + 2 * n],
                 "ee_pos": rows[:, 2 + 2 * n : 5 + 2 * n],
             }
-        result = TrialResult(
-            key=prepared.spec.key,
-            spec=prepared.spec,
-            end_reason=status.end_reason or "aborted",
+        result = TrialResult.from_loop(
+            prepared.spec,
+            loop,
             interruption=interruption,
-            success=bool(status.success) and interruption is None,
-            outcome=status.outcome,
-            duration_s=float(status.trial_time_s),
-            subtasks=dict(status.subtasks),
-            metrics=dict(status.metrics),
-            events=[e.as_dict() for e in loop.events],
-            ticks={},
             mode_labels=prepared.mode_labels,
             started_at=prepared.started_at or time.time(),
-            ended_at=time.time(),
+            ticks={},
             demo=demo,
             number=self._result_count + 1,
             timing=self._trial_timing(prepared, float(status.trial_time_s)),

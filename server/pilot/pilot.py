@@ -143,21 +143,8 @@ def _simulate(spec, skill: ParticipantSkill | None):
     action_map = build_action_map(spec, scene.robot_name)
     loop = ControlLoop(scene, action_map, config=LoopConfig(time_limit_s=spec.time_limit_s), seed=spec.seed)
     started = time.time()
-    outcome = run_simulated_trial(loop, seed=spec.seed, skill=skill)
-    result = TrialResult(
-        key=spec.key,
-        spec=spec,
-        end_reason=outcome.end_reason or "timeout",
-        interruption=None,
-        success=outcome.success,
-        outcome=outcome.outcome,
-        duration_s=outcome.duration_s,
-        subtasks=dict(loop.status.subtasks),
-        metrics=dict(loop.status.metrics),
-        events=[e.as_dict() for e in loop.events],
-        ticks=loop.ticks(),
-        mode_labels=action_map.mode_labels(),
-        started_at=started,
-        ended_at=time.time(),
+    run_simulated_trial(loop, seed=spec.seed, skill=skill)
+    result = TrialResult.from_loop(
+        spec, loop, interruption=None, mode_labels=action_map.mode_labels(), started_at=started, ticks=loop.ticks()
     )
     return result, loop.time_limit_s
