@@ -198,3 +198,16 @@ def test_the_benchmark_serves_the_protocol_in_a_process_of_its_own(tmp_path):
     assert load["missed_in_first_second"] + load["missed_in_last_second"] <= load["missed_ticks"]
     assert load["real_time_factor"]["min"] > 0
     assert load["input_to_pose_server_ms"]["n"] > 0 and load["client_send_lag_ms"]["n"] > 100
+
+
+def test_a_server_without_room_for_every_participant_is_named_busy(tmp_path):
+    from server.pilot.realtime import RealtimePilotError
+
+    port = free_port()
+    settings = make_settings(tmp_path, port=port, max_live_sessions=1)
+    protocol = tmp_path / "busy.yaml"
+    protocol.write_text(PROTOCOL.replace("name: realtime_test", "name: busy_test"))
+    with ServerThread(build_app(settings), port) as server:
+        with pytest.raises(RealtimePilotError, match="the server refused the trial: The server is busy"):
+            run_realtime_pilot(protocol, participants=2, seed=0, db_url=settings.database_url,
+                               server_url=server.url, checkpoint_dir=settings.checkpoint_dir)

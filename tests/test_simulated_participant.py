@@ -95,3 +95,17 @@ def test_screen_command_compares_with_cartesian_ms(capsys):
 def test_screen_refuses_an_unknown_map(capsys):
     assert main(["screen", "no_such_map", "--task", "pick_place"]) == 2
     assert "is neither a checkpoint file nor a registered map" in capsys.readouterr().err
+
+
+def test_screens_a_trained_dpc_map_against_cartesian_ms(tmp_path, capsys):
+    # The researcher's path: demonstrations, a trained DPC map, then the screen before a study.
+    demos, checkpoint = tmp_path / "demos", tmp_path / "dpc.pt"
+    assert main(["demos", "--task", "pick_place", "--episodes", "10", "--seed", "0", "--out", str(demos)]) == 0
+    assert main(["train", "dpc", "--demos", str(demos), "--out", str(checkpoint), "--epochs", "150", "--seeds", "1"]) == 0
+    capsys.readouterr()
+    assert main(["screen", str(checkpoint), "--task", "pick_place", "--participants", "3", "--json"]) == 0
+    report = json.loads(capsys.readouterr().out)
+    assert report["map"] == "dpc" and report["baseline"] == "cartesian_ms"
+    assert report["map_result"]["trials"] == 3
+    assert report["map_result"]["success_rate"] >= 1 / 3, report["map_result"]
+    assert report["baseline_result"]["success_rate"] == 1.0

@@ -271,6 +271,7 @@ class _Participant:
     async def _trial(self, view, step) -> None:
         import viser
         import websockets.asyncio.client
+        import websockets.exceptions
 
         from server.web import flow
 
@@ -411,6 +412,10 @@ class _Participant:
                         record.send_lag_s.append(-delay)
                         next_at = time.perf_counter()  # behind: send now and keep the cadence from here
                         await asyncio.sleep(0)
+            except websockets.exceptions.ConnectionClosed as exc:
+                await asyncio.sleep(0.1)  # the status receiver may still hand over the server's reason
+                if not failure:
+                    failure.append(f"the server closed the input connection ({exc})")
             finally:
                 receiver.cancel()
                 viewer.cancel()
