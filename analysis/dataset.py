@@ -222,6 +222,26 @@ def _apply_tick_metrics(trials: pd.DataFrame, ticks: pd.DataFrame, notes: list[s
     return n
 
 
+#: Trials whose simulation ran slower than this fraction of real time are named in the notes.
+SLOW_TRIAL_RTF = 0.99
+
+
+def _note_timing(trials: pd.DataFrame, notes: list[str]) -> None:
+    """Name the live trials that the server did not simulate in real time (``real_time_factor``
+    below :data:`SLOW_TRIAL_RTF`): the participant saw a slowed robot and a longer trial."""
+    if "real_time_factor" not in trials.columns:
+        return
+    rtf = trials["real_time_factor"]
+    slow = trials[rtf < SLOW_TRIAL_RTF]
+    if len(slow):
+        names = ", ".join(f"{r.participant}/{r.task}/{r.condition}/{r.trial}" for r in slow.head(5).itertuples())
+        more = f" and {len(slow) - 5} more" if len(slow) > 5 else ""
+        notes.append(
+            f"{len(slow)} of {int(rtf.notna().sum())} live trials ran slower than real time "
+            f"(real_time_factor below {SLOW_TRIAL_RTF}, lowest {rtf.min():.3f}): {names}{more}"
+        )
+
+
 def load_export(directory: str | Path) -> Export:
     """Read an export directory.
 
@@ -239,6 +259,7 @@ def load_export(directory: str | Path) -> Export:
     studies = sorted(set(trials["study"]) - {ALL})
     if len(studies) > 1:
         notes.append(f"the export holds {len(studies)} studies ({', '.join(studies)}); they are analysed together, per task and cohort")
+    _note_timing(trials, notes)
     ticks = _read_ticks(directory)
     tick_trials = _apply_tick_metrics(trials, ticks, notes) if ticks is not None else 0
     if ticks is None:

@@ -161,6 +161,23 @@ def test_only_the_two_csv_files_and_ddof_zero(export_dir, tmp_path):
     assert "no tick logs; tick-derived metrics are read from trials.csv as they stand" in (out / "report.md").read_text()
 
 
+def test_trials_the_server_did_not_simulate_in_real_time_are_named(export_dir, tmp_path):
+    copy = tmp_path / "export"
+    shutil.copytree(export_dir, copy)
+    trials = pd.read_csv(copy / "trials.csv")
+    trials["real_time_factor"] = 1.0
+    trials.loc[trials.index[:2], "real_time_factor"] = [0.95, 0.97]
+    trials.to_csv(copy / "trials.csv", index=False)
+    out = tmp_path / "out"
+    assert main(["analyze", str(copy), "--out", str(out), "--no-figures"]) == 0
+    report = (out / "report.md").read_text()
+    first = trials.iloc[0]
+    assert f"2 of {len(trials)} live trials ran slower than real time (real_time_factor below 0.99, lowest 0.950)" in report
+    assert f"{first['participant']}/{first['task']}/{first['condition']}/{first['trial']}" in report
+    # A timing column the analysis does not test as a metric.
+    assert "real_time_factor" not in set(pd.read_csv(out / "summary.csv")["metric"])
+
+
 def test_tick_logs_fill_and_override_the_csv(export_dir, tmp_path):
     copy = tmp_path / "export"
     shutil.copytree(export_dir, copy)

@@ -3,6 +3,7 @@ server's timing of every trial is stored; what they perceive of the session (Rem
 
 from __future__ import annotations
 
+import csv
 import json
 import time
 
@@ -56,7 +57,7 @@ def served(tmp_path_factory):
         yield server, settings, protocol
 
 
-def test_simulated_participants_run_a_protocol_over_the_browser_path(served):
+def test_simulated_participants_run_a_protocol_over_the_browser_path(served, tmp_path):
     server, settings, protocol = served
     report = run_realtime_pilot(
         protocol, participants=2, seed=1, db_url=settings.database_url, server_url=server.url,
@@ -88,6 +89,22 @@ def test_simulated_participants_run_a_protocol_over_the_browser_path(served):
     for record in report.records:
         assert record.observations > 10 and record.viewer_frames > 10 and record.messages_sent > 100
         assert record.subgoals_reached >= 1 and record.mode_presses >= 1
+    # The analyst sees each trial's timing in the export, beside the participant being simulated.
+    from server.services.export import export_study
+    from server.storage.models import Study
+
+    with server.app.state.session_factory() as db:
+        export_study(db, db.get(Study, report.study_id), tmp_path / "export", actor="test")
+    with open(tmp_path / "export" / "trials.csv", newline="") as handle:
+        rows = list(csv.DictReader(handle))
+    codes = {p.id: p.code for p in people}
+    stored = {codes[t.participant_id]: t.timing for t in completed}
+    assert len(rows) == 2
+    for row in rows:
+        timing = stored[row["participant"]]
+        assert int(row["missed_ticks"]) == timing["missed_ticks"]
+        assert float(row["real_time_factor"]) == pytest.approx(timing["real_time_factor"])
+        assert row["simulated"] == "True"
 
 
 def test_only_simulated_participants_receive_the_observation(served):

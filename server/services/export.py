@@ -59,6 +59,8 @@ from server.storage.ticks import decode_batch
 
 KEY_COLUMNS = ("study", "participant", "cohort", "task", "condition", "trial", "practice")
 BASE_MODE_COLUMNS = ("mode_1_time_s", "mode_2_time_s", "mode_3_time_s")
+#: The server's pacing of a live trial (from ``trials.timing``; empty for trials not run live).
+TIMING_COLUMNS = ("missed_ticks", "real_time_factor")
 TRIAL_COLUMNS = (
     *KEY_COLUMNS,
     "success",
@@ -74,8 +76,7 @@ TRIAL_COLUMNS = (
     "joystick_ldlj",
     "robot_sparc",
     "robot_ldlj",
-    "missed_ticks",
-    "real_time_factor",
+    *TIMING_COLUMNS,
 )
 SURVEY_COLUMNS = ("study", "participant", "cohort", "task", "condition", "instrument", "item", "score")
 # Last column of trials.csv and surveys.csv: true for the data of simulated (pilot) participants.
@@ -299,17 +300,17 @@ def _trial_row(keys: dict[str, Any], trial: Trial, events: list[Event], ticks: p
         resets_voluntary=sum(e.kind == "reset_voluntary" for e in events),
         resets_involuntary=sum(e.kind == "reset_involuntary" for e in events),
         mode_switches=sum(e.kind == "mode_switch" for e in events),
-        missed_ticks=(trial.timing or {}).get("missed_ticks"),
-        real_time_factor=(trial.timing or {}).get("real_time_factor"),
     )
     metrics: dict[str, float] = {}
     if ticks is not None and len(ticks):
         metrics = trial_metrics_from_ticks(ticks, float(trial.control_rate_hz), n_modes=trial.n_modes)
-    for column in TRIAL_COLUMNS[len(KEY_COLUMNS) + 6 :]:
+    for column in TRIAL_COLUMNS[len(KEY_COLUMNS) + 6 : -len(TIMING_COLUMNS)]:
         row[column] = metrics.get(column, math.nan)
     for column, value in metrics.items():
         if column.startswith("mode_") and column.endswith("_time_s"):
             row[column] = value
+    timing = trial.timing or {}
+    row.update(missed_ticks=timing.get("missed_ticks"), real_time_factor=timing.get("real_time_factor"))
     return row
 
 
