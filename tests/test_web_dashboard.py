@@ -136,3 +136,25 @@ def test_demonstrations_recorded_in_the_browser_feed_training(dash):
     manifest = json.loads((saved / "manifest.json").read_text())
     assert manifest["tick_rate_hz"] == 100.0
     client.post("/dashboard/demos/stop", headers=ORIGIN)
+
+
+def test_simulated_participants_are_marked_in_the_live_views(dash):
+    from server.services import enrolment
+    from server.storage.models import Participant, Study
+
+    client, app, people = dash
+    with app.state.session_factory() as db:
+        study = db.get(Study, db.get(Participant, participant_row(app, people[0].token).id).study_id)
+        (robot,) = enrolment.enroll(db, study, 1, actor="test", base_url="http://testserver", simulated=True)
+    pass_intro(client, robot.token)
+    simulated = participant_row(app, robot.token)
+    with client.websocket_connect(f"/p/{robot.token}/input", headers=ORIGIN) as ws:
+        status_until(ws, lambda s: s["state"] == "ready")
+        login(client, "erin")
+        overview = client.get("/dashboard").text
+        row = re.search(rf"<tr><td>{simulated.code}(.*?)</tr>", overview, re.S)
+        assert row is not None and 'class="pill">simulated</span>' in row.group(1)
+        assert "simulated</span>" in client.get(f"/dashboard/live/{simulated.id}").text
+    # A person is never marked.
+    person = participant_row(app, people[0].token)
+    assert "simulated</span>" not in client.get(f"/dashboard/live/{person.id}").text

@@ -159,6 +159,7 @@ def _live_rows(runtime: WebRuntime, db) -> list[dict[str, Any]]:
         rows.append({
             "participant_id": participant_id,
             "code": participant.code,
+            "simulated": bool(participant.simulated),
             "study": participant.study.name,
             "step": snapshot.get("key"),
             "state": snapshot.get("state"),
@@ -280,8 +281,9 @@ def live_page(participant_id: int, request: Request) -> Response:
         if participant is None:
             return render("message.html", status_code=404, title="teleop-study dashboard",
                           heading="No such participant", message="")
-        code, study_name = participant.code, participant.study.name
+        code, study_name, simulated = participant.code, participant.study.name, bool(participant.simulated)
     return _page("dash_live.html", user, participant_id=participant_id, code=code, study=study_name,
+                 simulated=simulated,
                  can_control=user.role in CONTROL_ROLES,
                  viewer_url=f"/dashboard/live/{participant_id}/viewer/?hideViserLogo",
                  status_url=f"/dashboard/live/{participant_id}/status")
