@@ -109,3 +109,37 @@ def test_screens_a_trained_dpc_map_against_cartesian_ms(tmp_path, capsys):
     assert report["map_result"]["trials"] == 3
     assert report["map_result"]["success_rate"] >= 1 / 3, report["map_result"]
     assert report["baseline_result"]["success_rate"] == 1.0
+
+
+def test_the_participant_expects_the_arm_to_stop_at_its_joint_limits():
+    scene = Scene("pick_place")
+    loop = ControlLoop(scene, make_action_map("joint_ms", "panda"), seed=0)
+    participant = SimulatedParticipant(loop, seed=0)
+    lower, upper = participant.world.q_limits
+    q = loop.q_target.copy()
+    q[0] = lower[0]  # the first joint at the stop the loop keeps it from passing
+    predicted = [participant._predict(q, np.array([s, 0.0]), 0) for s in (1.0, -1.0)]
+    assert min(p[0] for p in predicted) == lower[0], "no motion is expected beyond the limit"
+    assert max(p[0] for p in predicted) > lower[0] + 0.01, "the other way the joint moves"
+    assert all(np.all(p >= lower) and np.all(p <= upper) for p in predicted)
+
+
+def test_the_participant_probes_a_copy_and_never_the_loops_map(monkeypatch):
+    # A map with history (DPC's sign guard) must see the loop's ticks only, not the probes.
+    scene = Scene("pick_place")
+    action_map = make_action_map("cartesian_ms", "panda")
+    loop = ControlLoop(scene, action_map, seed=1)
+    participant = SimulatedParticipant(loop, seed=1)
+    callers = []
+    real = type(action_map).velocity
+
+    def counted(self, *args):
+        callers.append(self is action_map)
+        return real(self, *args)
+
+    monkeypatch.setattr(type(action_map), "velocity", counted)
+    loop.start_trial()
+    for _ in range(200):
+        loop.tick(participant.command())
+    assert participant.log.decisions > 5 and len(callers) > 500, "the participant probed copies"
+    assert sum(callers) == 200, "the loop's own map is called once per tick, never by the probes"

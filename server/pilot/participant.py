@@ -25,6 +25,7 @@ running server, built from the status messages of the participant's input websoc
 
 from __future__ import annotations
 
+import copy
 from collections import deque
 from dataclasses import dataclass, field
 from typing import Protocol
@@ -43,6 +44,8 @@ from server.sim.tasks.base import Waypoint
 ROTATION_WEIGHT_FAR_M = 0.15
 ROTATION_WEIGHT_NEAR_M = 0.6
 NEAR_M = 0.04
+#: A subgoal's orientation counts as reached within this angle, in [rad].
+ROTATION_REACHED_RAD = 0.1
 
 
 @dataclass(frozen=True)
@@ -83,11 +86,16 @@ class TrialWorld(Protocol):
         action_map: The map that turns its stick into joint velocities (it probes it).
         robot_name: The arm, for the participant's own forward kinematics.
         rate_hz: How often :meth:`SimulatedParticipant.command` is called, in [Hz].
+        q_limits: The joint positions the loop keeps the arm within, (lower, upper) in [rad]; the
+            arm visibly stops there, so the participant expects no motion beyond them.
+        velocity_limit: The joint speeds the loop clips to, in [rad/s].
     """
 
     action_map: ActionMap
     robot_name: str
     rate_hz: float
+    q_limits: tuple[np.ndarray, np.ndarray]
+    velocity_limit: np.ndarray
 
     @property
     def trial_active(self) -> bool: ...
@@ -121,6 +129,11 @@ class TrialWorld(Protocol):
         """The participant pressed the mode button (a world with delayed observations uses it)."""
         ...
 
+    def probe_map(self) -> ActionMap:
+        """The map for this decision's probes: one whose state the probing may change freely
+        (a map with history, such as DPC's sign guard, must not see the probes on its real ticks)."""
+        ...
+
 
 class LoopWorld:
     """A :class:`TrialWorld` on a :class:`ControlLoop` in the same process: perfect observation."""
@@ -132,6 +145,9 @@ class LoopWorld:
         self.action_map = loop.action_map
         self.robot_name = loop.scene.robot_name
         self.rate_hz = loop.config.rate_hz
+        robot, margin = loop.scene.robot, loop.config.limit_margin
+        self.q_limits = (robot.q_lower + margin, robot.q_upper - margin)
+        self.velocity_limit = robot.velocity_limit
         self._ee = loop.scene.handles.ee_site_id
 
     @property
@@ -162,6 +178,11 @@ class LoopWorld:
 
     def note_mode_press(self) -> None:
         pass
+
+    def probe_map(self) -> ActionMap:
+        # A copy of the loop's map as it stands: the probes see the state the next tick will
+        # see, and the loop's map never sees the probes.
+        return copy.deepcopy(self.loop.action_map)
 
 
 @dataclass
@@ -245,12 +266,18 @@ class SimulatedParticipant:
 
     # ---- the stick -------------------------------------------------------------------------------
 
+    def _predict(self, q: np.ndarray, action: np.ndarray, mode: int) -> np.ndarray:
+        """Where ``action`` in ``mode`` takes the arm in ``lookahead_s``: the map's joint velocities,
+        stopped as the loop stops them, at the speed limits and short of the joint limits."""
+        velocity = np.clip(self.map.velocity(q, action, mode), -self.world.velocity_limit, self.world.velocity_limit)
+        lower, upper = self.world.q_limits
+        return np.clip(q + self.skill.lookahead_s * velocity, lower, upper)
+
     def _score(
         self, q: np.ndarray, action: np.ndarray, mode: int, goal: _Subgoal, now: float, weight: float
     ) -> float:
         """Predicted reduction of the pose error after ``lookahead_s`` of ``action`` in ``mode``."""
-        velocity = self.map.velocity(q, action, mode)
-        position, rotation = self.kinematics.ee_pose(q + self.skill.lookahead_s * velocity)
+        position, rotation = self.kinematics.ee_pose(self._predict(q, action, mode))
         return now - self._pose_error(position, rotation, goal, weight)
 
     def _best_action(self, q: np.ndarray, mode: int, goal: _Subgoal) -> tuple[np.ndarray, float]:
@@ -309,7 +336,7 @@ class SimulatedParticipant:
         now = self._pose_error(position, rotation, goal)
         reached = float(np.linalg.norm(np.asarray(goal.waypoint.position) - position)) <= max(
             goal.waypoint.tolerance_m, 0.012
-        ) and (goal.rotation is None or np.linalg.norm(rotation_error(rotation, goal.rotation)) < 0.1)
+        ) and (goal.rotation is None or np.linalg.norm(rotation_error(rotation, goal.rotation)) < ROTATION_REACHED_RAD)
         if reached:
             goal.held_ticks += self._decide_every
             self._axes = (0.0, 0.0)
@@ -339,6 +366,7 @@ class SimulatedParticipant:
 
         q = world.q_target()
         mode = world.mode
+        self.map = world.probe_map()
         if self._target_mode is not None and self._target_mode != mode:
             # Still pressing through the modes towards the one chosen; release between presses.
             self._press_mode = not self._last_pressed

@@ -43,6 +43,8 @@ from typing import Any
 
 import numpy as np
 
+from models.base import ActionMap
+from server.control.loop import LoopConfig
 from server.errors import ConfigError, TeleopStudyError
 from server.pilot.participant import ParticipantSkill, SimulatedParticipant
 from server.pilot.surveys import TrialSummary, synthesize_answers
@@ -99,6 +101,9 @@ class RemoteWorld:
         self.robot_name = self.scene.robot_name
         self.action_map = build_action_map(spec, self.robot_name)
         self.rate_hz = float(rate_hz)
+        robot, margin = self.scene.robot, LoopConfig().limit_margin  # the server's loop uses the defaults
+        self.q_limits = (robot.q_lower + margin, robot.q_upper - margin)
+        self.velocity_limit = robot.velocity_limit
         self.kinematics = RobotKinematics(self.robot_name)
         self._clock = clock
         self._status: dict[str, Any] = {}
@@ -176,6 +181,10 @@ class RemoteWorld:
 
     def note_mode_press(self) -> None:
         self._unconfirmed.append(self._clock())
+
+    def probe_map(self) -> ActionMap:
+        # The participant's own copy, never the server's: its history is the probes' alone.
+        return self.action_map
 
 
 @dataclass
