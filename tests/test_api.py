@@ -100,6 +100,42 @@ def test_login_logout_and_wrong_passwords(api):
     assert api.get("/api/auth/me", headers=headers).status_code == 401
 
 
+def test_repeated_failed_logins_pause_that_account_from_that_address(api):
+    wrong = {"username": "admin", "password": "wrong password"}
+    for _ in range(5):
+        assert api.post("/api/auth/login", json=wrong).status_code == 401
+    # Now even the right password is refused, without being checked, for a while.
+    paused = api.post("/api/auth/login", json={"username": "admin", "password": PASSWORD})
+    assert paused.status_code == 429 and paused.json()["detail"].startswith("too many failed logins")
+    assert 800 < int(paused.headers["Retry-After"]) <= 900
+    assert api.post("/api/auth/login", json={"username": "ADMIN", "password": PASSWORD}).status_code == 429
+    # Other accounts are not affected.
+    assert "Authorization" in login(api, "analyst")
+
+
+def test_the_login_throttle_window_and_success():
+    from server.services.accounts import LoginThrottle
+    from server.services.errors import TooManyAttemptsError
+
+    now = [0.0]
+    throttle = LoginThrottle(max_failures=3, window_s=60.0, clock=lambda: now[0])
+    for t in (0.0, 10.0, 20.0):
+        now[0] = t
+        throttle.check("erin", "10.0.0.1")
+        throttle.failed("erin", "10.0.0.1")
+    with pytest.raises(TooManyAttemptsError) as paused:
+        throttle.check("erin", "10.0.0.1")
+    assert paused.value.retry_after_s == pytest.approx(40.0)
+    throttle.check("erin", "10.0.0.2")  # another address is not paused
+    now[0] = 60.0  # the first failure has left the window
+    throttle.check("erin", "10.0.0.1")
+    throttle.failed("erin", "10.0.0.1")
+    with pytest.raises(TooManyAttemptsError):
+        throttle.check("erin", "10.0.0.1")
+    throttle.succeeded("erin", "10.0.0.1")
+    throttle.check("erin", "10.0.0.1")
+
+
 def test_dashboard_cookie_login(api):
     response = api.post("/api/auth/login", json={"username": "experimenter", "password": PASSWORD})
     cookie = response.headers["set-cookie"].lower()

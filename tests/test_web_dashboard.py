@@ -58,6 +58,18 @@ def test_everything_needs_a_login(dash):
     assert response.status_code == 401 and "Wrong username or password." in response.text
 
 
+def test_the_login_form_pauses_after_repeated_failures(dash):
+    client, app, _ = dash
+    client.cookies.clear()
+    for _ in range(5):
+        response = client.post("/dashboard/login", data={"username": "ana", "password": "nope"}, headers=ORIGIN)
+        assert response.status_code == 401 and "Wrong username or password." in response.text
+    response = client.post("/dashboard/login", data={"username": "ana", "password": PASSWORD}, headers=ORIGIN,
+                           follow_redirects=False)
+    assert response.status_code == 429 and "Too many failed logins; try again in 15 minute(s)." in response.text
+    app.state.login_throttle.succeeded("ana", "testclient")  # let the other tests log in as ana
+
+
 def test_the_study_page_lists_progress_and_enrols_with_links_shown_once(dash):
     client, app, people = dash
     login(client, "erin")

@@ -19,17 +19,20 @@ from server.core.config import Settings
 from server.errors import TeleopStudyError, UnknownNameError
 from server.protocols import ProtocolError, SurveyAnswerError
 from server.security import WeakPasswordError
+from server.services import accounts
 from server.services.errors import (
     AuthenticationError,
     ConflictError,
     NotFoundError,
     PermissionDeniedError,
+    TooManyAttemptsError,
 )
 from server.storage.engine import make_engine, make_session_factory
 from server.storage.ticks import TickBatchError
 
 #: HTTP status of each error family; the first match in order wins.
 ERROR_STATUS: tuple[tuple[type[Exception], int], ...] = (
+    (TooManyAttemptsError, 429),
     (AuthenticationError, 401),
     (PermissionDeniedError, 403),
     (NotFoundError, 404),
@@ -82,10 +85,16 @@ def create_app(settings: Settings | None = None, *, engine: Engine | None = None
     app.state.settings = settings
     app.state.engine = engine
     app.state.session_factory = make_session_factory(engine)
+    app.state.login_throttle = accounts.LoginThrottle()
 
     @app.exception_handler(TeleopStudyError)
     async def _known_error(_request: Request, exc: TeleopStudyError) -> JSONResponse:
-        headers = {"WWW-Authenticate": "Bearer"} if isinstance(exc, AuthenticationError) else None
+        if isinstance(exc, TooManyAttemptsError):
+            headers = {"Retry-After": str(max(1, round(exc.retry_after_s)))}
+        elif isinstance(exc, AuthenticationError):
+            headers = {"WWW-Authenticate": "Bearer"}
+        else:
+            headers = None
         return JSONResponse(status_code=error_status(exc), content={"detail": str(exc)}, headers=headers)
 
     from server.api.routes import auth, health, participant, studies, users

@@ -8,7 +8,12 @@ enrol, export), ``analyst`` (read studies and progress, export). The first admin
 from __future__ import annotations
 
 import datetime as dt
+import math
 import re
+import threading
+import time
+from collections import defaultdict, deque
+from collections.abc import Callable
 from typing import Literal
 
 from sqlalchemy import select
@@ -24,7 +29,7 @@ from server.security import (
 )
 from server.services import audit
 from server.services._tx import committing
-from server.services.errors import AuthenticationError, ConflictError, NotFoundError
+from server.services.errors import AuthenticationError, ConflictError, NotFoundError, TooManyAttemptsError
 from server.storage.models import AuthToken, User, utcnow
 
 Role = Literal["admin", "experimenter", "analyst"]
@@ -86,6 +91,65 @@ def authenticate(db: Session, *, username: str, password: str) -> User:
     if not verify_password(password, user.password_hash) or not user.is_active:
         raise AuthenticationError("wrong username or password")
     return user
+
+
+class LoginThrottle:
+    """Pauses logins for an account from one address after repeated failures. Thread-safe.
+
+    After ``max_failures`` failed attempts for the same (username, client address) within
+    ``window_s``, further attempts are refused, without checking the password, until the oldest of
+    those failures leaves the window. A success clears the record. The record lives in the server
+    process (one per app), so a restart forgets it.
+
+    Args:
+        max_failures: Failed attempts allowed within the window.
+        window_s: The window, in [s].
+        clock: Monotonic clock in [s].
+    """
+
+    def __init__(self, max_failures: int = 5, window_s: float = 900.0, clock: Callable[[], float] = time.monotonic):
+        self.max_failures = max_failures
+        self.window_s = window_s
+        self._clock = clock
+        self._lock = threading.Lock()
+        self._failures: dict[tuple[str, str], deque[float]] = defaultdict(deque)
+
+    def _recent(self, key: tuple[str, str], now: float) -> deque[float]:
+        failures = self._failures[key]
+        while failures and now - failures[0] >= self.window_s:
+            failures.popleft()
+        return failures
+
+    def check(self, username: str, client: str) -> None:
+        """Raise :class:`TooManyAttemptsError` while logins for this key are paused."""
+        key, now = (username.lower(), client), self._clock()
+        with self._lock:
+            failures = self._recent(key, now)
+            if len(failures) >= self.max_failures:
+                wait = failures[0] + self.window_s - now
+                raise TooManyAttemptsError(
+                    f"too many failed logins; try again in {math.ceil(wait / 60)} minute(s)", retry_after_s=wait
+                )
+
+    def failed(self, username: str, client: str) -> None:
+        with self._lock:
+            key = (username.lower(), client)
+            self._recent(key, self._clock()).append(self._clock())
+
+    def succeeded(self, username: str, client: str) -> None:
+        with self._lock:
+            self._failures.pop((username.lower(), client), None)
+
+    def authenticate(self, db: Session, *, username: str, password: str, client: str) -> User:
+        """:func:`authenticate`, refused while paused, with the outcome recorded."""
+        self.check(username, client)
+        try:
+            user = authenticate(db, username=username, password=password)
+        except AuthenticationError:
+            self.failed(username, client)
+            raise
+        self.succeeded(username, client)
+        return user
 
 
 def issue_token(db: Session, user: User, *, ttl_s: float) -> tuple[str, AuthToken]:

@@ -25,5 +25,17 @@ class AuthenticationError(TeleopStudyError):
     """Wrong username or password, or an unknown or expired token (HTTP 401)."""
 
 
+class TooManyAttemptsError(AuthenticationError):
+    """Logins for this account from this address are paused after repeated failures (HTTP 429).
+
+    Attributes:
+        retry_after_s: Seconds until the next attempt is accepted.
+    """
+
+    def __init__(self, message: str, retry_after_s: float) -> None:
+        super().__init__(message)
+        self.retry_after_s = retry_after_s
+
+
 class PermissionDeniedError(TeleopStudyError):
     """The account's role does not allow the action (HTTP 403)."""

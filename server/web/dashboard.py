@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import datetime as dt
 import json
+import math
 import time
 from pathlib import Path
 from typing import Any
@@ -34,7 +35,7 @@ from server.live.manager import SessionLimitError
 from server.live.proxy import relay_viewer
 from server.live.session import LiveSessionError, TrialResult, TrialSpec
 from server.services import accounts, enrolment, runs, studies
-from server.services.errors import AuthenticationError, ConflictError
+from server.services.errors import AuthenticationError, ConflictError, TooManyAttemptsError
 from server.sim.demos import Episode, save_demos
 from server.sim.tasks import get_task, task_names
 from server.storage.models import Participant, Study, User
@@ -112,16 +113,25 @@ async def login(request: Request) -> Response:
     form = await _form(request)
     runtime = _runtime(request)
 
-    def attempt() -> str | None:
+    client = request.client.host if request.client else ""
+
+    def attempt() -> str | TooManyAttemptsError | None:
         with runtime.session_factory() as db:
             try:
-                user = accounts.authenticate(db, username=form.get("username", ""), password=form.get("password", ""))
+                user = request.app.state.login_throttle.authenticate(
+                    db, username=form.get("username", ""), password=form.get("password", ""), client=client
+                )
+            except TooManyAttemptsError as exc:
+                return exc
             except AuthenticationError:
                 return None
             token, _row = accounts.issue_token(db, user, ttl_s=runtime.settings.auth_token_ttl_s)
             return token
 
     token = await run_in_threadpool(attempt)
+    if isinstance(token, TooManyAttemptsError):
+        return render("dash_login.html", status_code=429, title="teleop-study dashboard",
+                      error=f"Too many failed logins; try again in {math.ceil(token.retry_after_s / 60)} minute(s).")
     if token is None:
         return render("dash_login.html", status_code=401, title="teleop-study dashboard",
                       error="Wrong username or password.")

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from fastapi import APIRouter, Response, status
+from fastapi import APIRouter, Request, Response, status
 
 from server.api.deps import SESSION_COOKIE, CurrentUser, LoginTokenDep, SessionDep, SettingsDep
 from server.api.schemas import LoginCreate, TokenPublic, UserPublic
@@ -11,10 +11,25 @@ from server.services import accounts
 router = APIRouter(prefix="/api/auth", tags=["auth"])
 
 
-@router.post("/login", response_model=TokenPublic)
-def login(body: LoginCreate, db: SessionDep, settings: SettingsDep, response: Response) -> TokenPublic:
-    """Exchange a username and password for a bearer token (also set as an HttpOnly cookie)."""
-    user = accounts.authenticate(db, username=body.username, password=body.password)
+@router.post(
+    "/login",
+    response_model=TokenPublic,
+    responses={
+        401: {"description": "Wrong username or password"},
+        429: {"description": "Logins for this account from this address are paused (see Retry-After)"},
+    },
+)
+def login(
+    body: LoginCreate, db: SessionDep, settings: SettingsDep, request: Request, response: Response
+) -> TokenPublic:
+    """Exchange a username and password for a bearer token (also set as an HttpOnly cookie).
+
+    After 5 failed attempts for one account from one address within 15 minutes, further attempts
+    are answered 429 (with ``Retry-After``) until the oldest failure is 15 minutes old."""
+    client = request.client.host if request.client else ""
+    user = request.app.state.login_throttle.authenticate(
+        db, username=body.username, password=body.password, client=client
+    )
     token, row = accounts.issue_token(db, user, ttl_s=settings.auth_token_ttl_s)
     response.set_cookie(
         SESSION_COOKIE, token, max_age=int(settings.auth_token_ttl_s), httponly=True, samesite="strict",
