@@ -73,6 +73,12 @@ class ActionMap(abc.ABC):
     def reset(self) -> None:
         """Forget any history at the start of an episode. Stateless maps do nothing."""
 
+    @property
+    def has_history(self) -> bool:
+        """Whether the output depends on earlier calls: true for a map that overrides :meth:`reset`
+        (DPC's sign guard); a stateless map gives the same output for the same input, always."""
+        return type(self).reset is not ActionMap.reset
+
     def config_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self.config)
 

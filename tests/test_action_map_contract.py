@@ -151,3 +151,18 @@ def test_unknown_map_and_bad_config_are_clear_errors():
         make_action_map("cartesian_ms", "panda", {"mode_set": "xyz"})
     with pytest.raises(ConfigError, match="joint_speed must be a positive finite number"):
         make_action_map("joint_ms", "panda", {"joint_speed": float("nan")})
+
+
+
+@pytest.mark.parametrize(("name", "robot"), PAIRS)
+def test_a_map_without_history_answers_the_same_whatever_came_before(name, robot):
+    # The simulated participant probes a map without history directly and copies one with it.
+    action_map = build(name, robot)
+    assert action_map.has_history == (name == "dpc"), "only DPC's sign guard keeps history"
+    if action_map.has_history:
+        return
+    states, actions = random_states(robot, 6, 2), random_actions(6, 3)
+    first = action_map.velocity(states[0], actions[0], 0)
+    for state, action in zip(states[1:], actions[1:]):
+        action_map.velocity(state, action, action_map.n_modes - 1)
+    np.testing.assert_array_equal(action_map.velocity(states[0], actions[0], 0), first)

@@ -124,10 +124,13 @@ def test_the_participant_expects_the_arm_to_stop_at_its_joint_limits():
     assert all(np.all(p >= lower) and np.all(p <= upper) for p in predicted)
 
 
-def test_the_participant_probes_a_copy_and_never_the_loops_map(monkeypatch):
+def test_the_participant_probes_a_copy_of_a_map_with_history_and_never_the_loops(monkeypatch):
     # A map with history (DPC's sign guard) must see the loop's ticks only, not the probes.
+    stateless = ControlLoop(Scene("pick_place"), make_action_map("cartesian_ms", "panda"), seed=1)
+    assert SimulatedParticipant(stateless, seed=1).world.probe_map() is stateless.action_map
     scene = Scene("pick_place")
-    action_map = make_action_map("cartesian_ms", "panda")
+    action_map = make_action_map("dpc", "panda")
+    assert action_map.has_history
     loop = ControlLoop(scene, action_map, seed=1)
     participant = SimulatedParticipant(loop, seed=1)
     callers = []

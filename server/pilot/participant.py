@@ -180,9 +180,10 @@ class LoopWorld:
         pass
 
     def probe_map(self) -> ActionMap:
-        # A copy of the loop's map as it stands: the probes see the state the next tick will
-        # see, and the loop's map never sees the probes.
-        return copy.deepcopy(self.loop.action_map)
+        # A map with history is copied as it stands: the probes see the state the next tick will
+        # see, and the loop's map never sees the probes. A stateless map is probed as it is.
+        action_map = self.loop.action_map
+        return copy.deepcopy(action_map) if action_map.has_history else action_map
 
 
 @dataclass
