@@ -84,8 +84,8 @@ def test_simulated_participants_run_a_protocol_over_the_browser_path(served, tmp
     load = report.load
     assert load["trials_completed"] == 2 and load["trials_with_timing"] == len(trials)
     assert load["ticks"] == sum(t.timing["ticks"] for t in trials)
-    assert load["input_to_pose_server_ms"]["n"] > 0, "moves from rest were timed at the server"
-    assert load["input_to_pose_client_ms"]["n"] > 0, "moves from rest were seen in the viewer's frames"
+    assert load["input_to_pose_server"]["n"] > 0, "moves from rest were timed at the server"
+    assert load["input_to_pose_client"]["n"] > 0, "moves from rest were seen in the viewer's frames"
     for record in report.records:
         assert record.observations > 10 and record.viewer_frames > 10 and record.messages_sent > 100
         assert record.subgoals_reached >= 1 and record.mode_presses >= 1
@@ -214,7 +214,7 @@ def test_the_benchmark_serves_the_protocol_in_a_process_of_its_own(tmp_path):
     assert load["ticks"] > 100 and 0 <= load["missed_ticks"] <= load["ticks"]
     assert load["missed_in_first_second"] + load["missed_in_last_second"] <= load["missed_ticks"]
     assert load["real_time_factor"]["min"] > 0
-    assert load["input_to_pose_server_ms"]["n"] > 0 and load["client_send_lag_ms"]["n"] > 100
+    assert load["input_to_pose_server"]["n"] > 0 and load["client_send_lag"]["n"] > 100
 
 
 def test_a_server_without_room_for_every_participant_is_named_busy(tmp_path):

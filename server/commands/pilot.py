@@ -186,10 +186,10 @@ def _realtime(args: argparse.Namespace, settings, log) -> int:
     print(f"  ticks {load['ticks']}, missed deadlines {load['missed_ticks']} ({load['missed_fraction']}), "
           f"skipped {load['skipped_ticks']}, real-time factor min {rtf.get('min')} median {rtf.get('median')}")
     for where in ("server", "client"):
-        figures = load[f"input_to_pose_{where}_ms"]
+        figures = load[f"input_to_pose_{where}"]
         if figures.get("n"):
-            print(f"  input to pose at the {where}: p50 {figures['p50']} ms, p95 {figures['p95']} ms, "
-                  f"p99 {figures['p99']} ms over {figures['n']} moves from rest")
+            print(f"  input to pose at the {where}: p50 {figures['p50_ms']} ms, p95 {figures['p95_ms']} ms, "
+                  f"p99 {figures['p99_ms']} ms over {figures['n']} moves from rest")
     return 0
 
 

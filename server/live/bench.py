@@ -55,7 +55,8 @@ blocks:
 """
 
 
-def _percentiles(values_s: list[float] | np.ndarray) -> dict[str, float]:
+def percentiles(values_s: list[float] | np.ndarray) -> dict[str, float]:
+    """Count, p50/p95/p99, mean and max in [ms] of durations given in [s]."""
     values = np.asarray(values_s, dtype=float) * 1000.0
     if values.size == 0:
         return {"n": 0}
@@ -69,7 +70,8 @@ def _percentiles(values_s: list[float] | np.ndarray) -> dict[str, float]:
     }
 
 
-def _load_average() -> float | None:
+def load_average() -> float | None:
+    """The 1-minute load average, or None where the platform has none."""
     try:
         return round(os.getloadavg()[0], 2)
     except OSError:
@@ -131,7 +133,7 @@ def stream_cost(*, task: str = "pick_place", frames: int = 1000, seed: int = 0) 
     scene.reset(seed)
     model, data = scene.model, scene.data
     arm = scene.handles.arm_qpos_adr
-    results: dict[str, Any] = {"task": task, "frames": frames, "load_average": _load_average()}
+    results: dict[str, Any] = {"task": task, "frames": frames, "load_average": load_average()}
     n_dynamic = sum(len(b) for b in scene_batches(model) if b.dynamic)
     results["moving_instances"] = n_dynamic
     for name, factory in (("per_geom", PerGeomStreamer), ("batched", None)):
@@ -148,7 +150,7 @@ def stream_cost(*, task: str = "pick_place", frames: int = 1000, seed: int = 0) 
             if frame >= 50:  # warm-up frames excluded
                 samples.append(elapsed)
         streamer.stop()
-        results[name] = _percentiles(samples)
+        results[name] = percentiles(samples)
         if name == "per_geom":
             results[name]["handles"] = len(streamer.handles)
         else:
@@ -169,11 +171,18 @@ class Served:
     tmp: tempfile.TemporaryDirectory
 
 
+def free_port() -> int:
+    """A TCP port on the loopback interface that is free now."""
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
 def _serve(n_participants: int, *, task: str, max_sessions: int) -> Served:
     """A migrated temporary database, a study with ``n_participants`` past their consent, and the
     app on a free port."""
-    import socket
-
     import uvicorn
 
     from server.api.app import create_app
@@ -184,9 +193,7 @@ def _serve(n_participants: int, *, task: str, max_sessions: int) -> Served:
     tmp = tempfile.TemporaryDirectory(prefix="teleop-live-bench-")
     url = f"sqlite:///{Path(tmp.name) / 'bench.db'}"
     upgrade(url)
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
+    port = free_port()
     settings = Settings(database_url=url, data_dir=Path(tmp.name), port=port)
     app = create_app(settings)
     app.state.max_live_sessions = max_sessions  # read when the app's lifespan starts
@@ -381,7 +388,7 @@ def concurrency(n_sessions: int, *, seconds: float = 20.0, warmup_s: float = 4.0
             time.sleep(0.1)
         time.sleep(warmup_s)
         before = _session_counters(served.app)
-        load_before = _load_average()
+        load_before = load_average()
         cpu_before, wall_before = time.process_time(), time.perf_counter()
         time.sleep(seconds)
         after = _session_counters(served.app)
@@ -406,7 +413,7 @@ def concurrency(n_sessions: int, *, seconds: float = 20.0, warmup_s: float = 4.0
             "task": task,
             "seconds": seconds,
             "load_average_before": load_before,
-            "load_average_after": _load_average(),
+            "load_average_after": load_average(),
             "server_process_cpu_cores": round(server_cpu_cores, 3),
             "holding_100hz": sum(s["holds_100hz"] for s in per_session),
             "all_hold": all(s["holds_100hz"] for s in per_session) and len(per_session) == n_sessions,
@@ -445,9 +452,9 @@ def latency(*, probes: int = 100, load_sessions: int = 0, task: str = "pick_plac
             "task": task,
             "probes": probes,
             "load_sessions": load_sessions,
-            "load_average": _load_average(),
-            "server_input_to_pose_push": _percentiles(server_side),
-            "client_send_to_frame_received": _percentiles(clients.get("latencies_s", [])),
+            "load_average": load_average(),
+            "server_input_to_pose_push": percentiles(server_side),
+            "client_send_to_frame_received": percentiles(clients.get("latencies_s", [])),
             "tick_rate_hz": session.rate_hz,
             "stream_rate_hz": session.rate_hz / session.stream_every,
         }

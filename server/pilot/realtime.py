@@ -25,7 +25,7 @@ Measured along the way:
 * at the client: the same latency end to end (message sent → the first viewer frame, received
   through the proxy, in which the scene moved by more than :data:`MOVE_THRESHOLD_M`; a gentle
   first deflection can take one more 30 ms frame to get there), and how late the client's own
-  send loop ran (``client_send_lag_ms``: all participants share one event loop, and their
+  send loop ran (``client_send_lag``: all participants share one event loop, and their
   decisions delay each other's frames).
 """
 
@@ -46,6 +46,7 @@ import numpy as np
 from models.base import ActionMap
 from server.control.loop import LoopConfig
 from server.errors import ConfigError, TeleopStudyError
+from server.live.bench import free_port, load_average, percentiles
 from server.pilot.participant import ParticipantSkill, SimulatedParticipant
 from server.pilot.surveys import TrialSummary, synthesize_answers
 from server.protocols import get_instrument, load_protocol
@@ -217,19 +218,6 @@ class RealtimeReport:
     success_by_condition: dict[str, float] = field(default_factory=dict)
     load: dict[str, Any] = field(default_factory=dict)
     records: list[TrialRecord] = field(default_factory=list)
-
-
-def _percentiles_ms(values_ms: list[float]) -> dict[str, Any]:
-    values = np.asarray(values_ms, dtype=float)
-    if values.size == 0:
-        return {"n": 0}
-    return {
-        "n": int(values.size),
-        "p50": round(float(np.percentile(values, 50)), 2),
-        "p95": round(float(np.percentile(values, 95)), 2),
-        "p99": round(float(np.percentile(values, 99)), 2),
-        "max": round(float(values.max()), 2),
-    }
 
 
 class _Participant:
@@ -559,7 +547,7 @@ def run_realtime_pilot(
                 await asyncio.gather(*(p.run(http) for p in people))
             return time.perf_counter() - started
 
-        load_before = _load_average()
+        load_before = load_average()
         wall_s = asyncio.run(run_all())
         report.participants = [p.code for p in people]
         report.records = pilot.records
@@ -572,20 +560,11 @@ def run_realtime_pilot(
             "participants": participants,
             "wall_s": round(wall_s, 1),
             "load_average_before": load_before,
-            "load_average_after": _load_average(),
+            "load_average_after": load_average(),
         })
     finally:
         engine.dispose()
     return report
-
-
-def _load_average() -> float | None:
-    import os
-
-    try:
-        return round(os.getloadavg()[0], 2)
-    except OSError:
-        return None
 
 
 def _summarize(db, study_id: int, records: list[TrialRecord]) -> tuple[dict[str, float], dict[str, Any]]:
@@ -616,7 +595,6 @@ def _summarize(db, study_id: int, records: list[TrialRecord]) -> tuple[dict[str,
         missed_at_start += sum(t < EDGE_S for t in times)
         if trial.duration_s is not None:
             missed_at_end += sum(t >= EDGE_S and t > trial.duration_s - EDGE_S for t in times)
-    client_ms = [1000.0 * x for r in records for x in r.client_latencies_s]
     load = {
         "trials": len(trials),
         "trials_completed": sum(t.status == "completed" for t in trials),
@@ -631,9 +609,9 @@ def _summarize(db, study_id: int, records: list[TrialRecord]) -> tuple[dict[str,
         "real_time_factor": {
             "min": round(min(rtf), 4), "median": round(float(np.median(rtf)), 4), "max": round(max(rtf), 4)
         } if rtf else None,
-        "input_to_pose_server_ms": _percentiles_ms(server_ms),
-        "input_to_pose_client_ms": _percentiles_ms(client_ms),
-        "client_send_lag_ms": _percentiles_ms([1000.0 * x for r in records for x in r.send_lag_s]),
+        "input_to_pose_server": percentiles([x / 1000.0 for x in server_ms]),
+        "input_to_pose_client": percentiles([x for r in records for x in r.client_latencies_s]),
+        "client_send_lag": percentiles([x for r in records for x in r.send_lag_s]),
         "latency_probes": sum(r.probes for r in records),
         "messages_sent": sum(r.messages_sent for r in records),
     }
@@ -649,7 +627,6 @@ def benchmark(
     it, and return the pilot's summary and load figures."""
     import os
     import signal
-    import socket
     import subprocess
     import sys
     import tempfile
@@ -657,9 +634,7 @@ def benchmark(
     import httpx
 
     with tempfile.TemporaryDirectory(prefix="teleop-pilot-bench-") as tmp:
-        with socket.socket() as s:
-            s.bind(("127.0.0.1", 0))
-            port = s.getsockname()[1]
+        port = free_port()
         db_url = f"sqlite:///{Path(tmp) / 'bench.db'}"
         server_url = f"http://127.0.0.1:{port}"
         command = [sys.executable, "-m", "server.cli", "serve", "--db", db_url, "--port", str(port), "--no-demo",
