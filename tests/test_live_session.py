@@ -127,6 +127,19 @@ def test_every_attempt_carries_the_session_timing_over_it(session, results):
     assert interrupted.timing["ticks"] == pytest.approx(interrupted.duration_s * 100, abs=2)
 
 
+def test_only_an_observed_session_computes_the_observation(session, results):
+    assert "observation" not in session.snapshot()  # a person's session does not pay for it
+    observed = LiveSession("observed", on_trial_end=results, stream=False, observe=True)
+    observed.start()
+    try:
+        observed.load(SPEC)
+        observation = observed.snapshot()["observation"]
+        assert len(observation["q"]) == len(observation["q_target"]) == 7
+        assert observation["episode_seed"] == 3  # the spec's seed starts the first episode
+    finally:
+        observed.stop()
+
+
 def test_ticks_that_overrun_their_deadline_are_counted_and_timed(session, results):
     session.connect()
     session.start_trial()

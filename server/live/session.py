@@ -287,6 +287,8 @@ class LiveSession:
             record a trial before it starts turns this off and calls :meth:`start_trial` itself.
         confirm_delivery: The HUD shows a result as saved only once :meth:`mark_delivered` says so
             (for a session whose ``on_trial_end`` only forwards results to another process).
+        observe: The snapshot carries the ``observation`` a simulated participant acts on (the
+            arm's joint positions and the episode's seed); off for a person's session.
     """
 
     def __init__(
@@ -303,6 +305,7 @@ class LiveSession:
         max_catch_up: int = 5,
         start_button: bool = True,
         confirm_delivery: bool = False,
+        observe: bool = False,
     ) -> None:
         self.session_id = session_id
         self.rate_hz = float(rate_hz)
@@ -315,6 +318,7 @@ class LiveSession:
         self.max_catch_up = int(max_catch_up)
         self.start_button = start_button
         self.confirm_delivery = confirm_delivery
+        self.observe = observe
         self.input = InputChannel(watchdog_s=watchdog_s)
         self.timing = TimingStats()
         self.streamer: SceneStreamer | None = None
@@ -658,15 +662,15 @@ class LiveSession:
             else [{"name": name, "done": False} for name in prepared.scene.task.subtask_names],
             "allow_reset": prepared.spec.allow_reset,
             "resets": sum(1 for e in prepared.loop.events if e.kind.startswith("reset")) if status.trial_active else 0,
-            # What a simulated participant observes in place of the rendered scene (the web server
-            # passes it on to simulated participants only): the arm's measured and target joint
-            # positions in [rad] and the seed of the scene's current episode.
-            "observation": {
+        }
+        if self.observe:
+            # What a simulated participant observes in place of the rendered scene: the arm's
+            # measured and target joint positions in [rad] and the seed of the current episode.
+            snapshot["observation"] = {
                 "q": [round(float(v), 5) for v in prepared.scene.arm_q()],
                 "q_target": [round(float(v), 5) for v in prepared.loop.q_target],
                 "episode_seed": int(prepared.loop.episode_seed),
-            },
-        }
+            }
         if last_result is not None:
             prepared.last_end = {
                 "number": last_result.number,

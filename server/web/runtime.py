@@ -94,6 +94,7 @@ class WebRuntime:
                 participant_session_key(participant.id),
                 on_trial_end=self._store_callback(participant.id),
                 start_button=False,
+                observe=bool(participant.simulated),  # the observation a simulated participant acts on
             )
             binding = self.bindings.setdefault(participant.id, ParticipantBinding(participant.id, session))
         async with binding.lock:
