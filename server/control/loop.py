@@ -126,6 +126,11 @@ class LoopConfig:
     def tick_s(self) -> float:
         return 1.0 / self.rate_hz
 
+    def position_bounds(self, robot) -> tuple[np.ndarray, np.ndarray]:
+        """The joint positions the loop keeps ``robot``'s arm within: its limits, ``limit_margin``
+        inside, (lower, upper) in [rad]."""
+        return robot.q_lower + self.limit_margin, robot.q_upper - self.limit_margin
+
 
 class TickLog:
     """Tick records, kept raw on the hot path and expanded into named columns on demand.
@@ -295,8 +300,7 @@ class ControlLoop:
         # serial arm attached first); fancy indexing allocates on every tick.
         self._qslice = _as_slice(self._qadr)
         self._dslice = _as_slice(self._dadr)
-        self._lo = robot.q_lower + self.config.limit_margin
-        self._hi = robot.q_upper - self.config.limit_margin
+        self._lo, self._hi = self.config.position_bounds(robot)
         self._n = robot.n_joints
 
         self.log = TickLog(scene)

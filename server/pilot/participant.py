@@ -145,9 +145,8 @@ class LoopWorld:
         self.action_map = loop.action_map
         self.robot_name = loop.scene.robot_name
         self.rate_hz = loop.config.rate_hz
-        robot, margin = loop.scene.robot, loop.config.limit_margin
-        self.q_limits = (robot.q_lower + margin, robot.q_upper - margin)
-        self.velocity_limit = robot.velocity_limit
+        self.q_limits = loop.config.position_bounds(loop.scene.robot)
+        self.velocity_limit = loop.scene.robot.velocity_limit
         self._ee = loop.scene.handles.ee_site_id
 
     @property

@@ -102,9 +102,8 @@ class RemoteWorld:
         self.robot_name = self.scene.robot_name
         self.action_map = build_action_map(spec, self.robot_name)
         self.rate_hz = float(rate_hz)
-        robot, margin = self.scene.robot, LoopConfig().limit_margin  # the server's loop uses the defaults
-        self.q_limits = (robot.q_lower + margin, robot.q_upper - margin)
-        self.velocity_limit = robot.velocity_limit
+        self.q_limits = LoopConfig().position_bounds(self.scene.robot)  # the server's loop uses the defaults
+        self.velocity_limit = self.scene.robot.velocity_limit
         self.kinematics = RobotKinematics(self.robot_name)
         self._clock = clock
         self._status: dict[str, Any] = {}
