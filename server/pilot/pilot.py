@@ -20,8 +20,8 @@ import numpy as np
 
 from server.control.loop import ControlLoop, LoopConfig
 from server.pilot.participant import ParticipantSkill, run_simulated_trial
-from server.pilot.surveys import TrialSummary, synthesize_answers
-from server.protocols import get_instrument, load_protocol
+from server.pilot.surveys import TrialSummary, answer_survey_step
+from server.protocols import load_protocol
 from server.services import audit, enrolment, runs, studies
 from server.sim.scene import Scene
 from server.storage import make_engine, make_session_factory, upgrade
@@ -108,10 +108,7 @@ def _run_participant(db, factory, participant, report, checkpoint_dir, skill, se
             runs.complete_step(db, participant, step.key, idempotency_key=flow.new_idempotency_key())
             continue
         if step.kind == "survey":
-            relevant = [
-                t for t in block_trials[step.block_position] if step.condition in (None, t.condition)
-            ]
-            answers = synthesize_answers(get_instrument(step.instrument), relevant, rng)
+            answers = answer_survey_step(step, block_trials[step.block_position], rng)
             runs.submit_survey(db, participant, step.key, answers, idempotency_key=flow.new_idempotency_key())
             continue
         attempt = flow.next_attempt(db, participant, step.key)

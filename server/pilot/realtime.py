@@ -48,8 +48,8 @@ from server.control.loop import LoopConfig
 from server.errors import ConfigError, TeleopStudyError
 from server.live.bench import free_port, load_average, percentiles
 from server.pilot.participant import ParticipantSkill, SimulatedParticipant
-from server.pilot.surveys import TrialSummary, synthesize_answers
-from server.protocols import get_instrument, load_protocol
+from server.pilot.surveys import TrialSummary, answer_survey_step
+from server.protocols import load_protocol
 from server.sim.kinematics import RobotKinematics
 from server.sim.scene import Scene
 from server.sim.tasks.base import Waypoint
@@ -251,8 +251,7 @@ class _Participant:
                     form["agree"] = "yes"
                 await self._post(http, step.kind, form)
             elif step.kind == "survey":
-                relevant = [t for t in self.block_trials[step.block_position] if step.condition in (None, t.condition)]
-                answers = synthesize_answers(get_instrument(step.instrument), relevant, self.rng)
+                answers = answer_survey_step(step, self.block_trials[step.block_position], self.rng)
                 await self._post(http, "survey", {"step": step.key, **{k: str(v) for k, v in answers.items()}})
             else:
                 await self._trial(view, step)

@@ -22,7 +22,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from server.protocols.instruments import Instrument, pair_item_name
+from server.protocols.instruments import Instrument, get_instrument, pair_item_name
 
 SUCCESS_WEIGHT = 0.6
 NOISE_FRACTION = 0.1
@@ -65,3 +65,10 @@ def synthesize_answers(
     for first, second in instrument.pairs:
         answers[pair_item_name(first, second)] = 1.0 if answers[second] > answers[first] else 0.0
     return answers
+
+
+def answer_survey_step(step, block_trials: Sequence[TrialSummary], rng: np.random.Generator) -> dict[str, float]:
+    """The answers to a survey ``step`` of a participant's plan, from the trials of its block:
+    those with the step's condition, or all of them for a survey after the whole block."""
+    relevant = [t for t in block_trials if step.condition in (None, t.condition)]
+    return synthesize_answers(get_instrument(step.instrument), relevant, rng)
