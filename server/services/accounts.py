@@ -132,9 +132,9 @@ class LoginThrottle:
                 )
 
     def failed(self, username: str, client: str) -> None:
+        key, now = (username.lower(), client), self._clock()
         with self._lock:
-            key = (username.lower(), client)
-            self._recent(key, self._clock()).append(self._clock())
+            self._recent(key, now).append(now)
 
     def succeeded(self, username: str, client: str) -> None:
         with self._lock:
