@@ -331,3 +331,31 @@ def test_expert_completes_the_task(scenes, name):
     assert result.success, result.end_reason
     assert result.loop.status.outcome == "complete"
     assert [e.detail for e in result.loop.events if e.kind == "subtask"] == ["grasp", "pour", "place"]
+
+
+@pytest.mark.parametrize("robot", ["panda", "gen3_lite"])
+@pytest.mark.parametrize("name", TASKS)
+def test_a_pinched_cup_takes_the_cups_stiff_contact_and_keeps_its_beans(name, robot):
+    """The finger pads pinch the cup through explicit contact pairs with the cup's 4 ms time
+    constant: held for two seconds, the pads sink about 0.1 mm into the 3 mm walls (7 mm, through
+    the wall, with the two geoms' parameters averaged), the cup hangs still and no bean leaves it."""
+    scene = Scene(name, robot)
+    hold_cup_in_gripper(scene)
+    m, d = scene.model, scene.data
+    pads = {m.geom(n).id for n in scene.robot.finger_geoms}
+    cup = m.body("cup").id
+    height = d.xpos[cup][2]
+    penetration, solrefs = [], set()
+    for _ in range(200):
+        step(scene, 0.01)
+        for contact in d.contact[: d.ncon]:
+            g1, g2 = contact.geom
+            if {m.geom_bodyid[g1], m.geom_bodyid[g2]} & {cup} and {g1, g2} & pads:
+                penetration.append(-contact.dist)
+                solrefs.add(tuple(np.round(contact.solref, 4)))
+    assert penetration, "the pads must touch the cup"
+    assert solrefs == {(0.004, 1.0)}
+    assert max(penetration) < 0.5e-3
+    assert scene.task.cup.grasped()
+    assert abs(d.xpos[cup][2] - height) < 0.5e-3
+    assert scene.task.cup.beans_in_cup(d).sum() == scene.task.cup.count

@@ -119,6 +119,10 @@ def _polygon_walls(
 
 _WALL_LIFT = 0.001  # [m] gap between the table and the walls of a standing cup
 _BEAN_FRICTION = 0.5  # against the table and the bowl (frictionless against beans and the cup)
+#: Solver parameters of every contact a cup takes part in: a 4 ms time constant (twice the time
+#: step) and a high impedance (see :func:`_stiff_contact`).
+_STIFF_SOLREF = (0.004, 1.0)
+_STIFF_SOLIMP = (0.95, 0.99, 0.001, 0.5, 2.0)
 
 
 def add_cup(
@@ -126,9 +130,15 @@ def add_cup(
     name: str,
     *,
     geometry: CupGeometry,
+    grip_geoms: Iterable[str] = (),
     rgba: tuple[float, ...] = (0.85, 0.85, 0.95, 0.55),
 ) -> mujoco.MjsBody:
-    """A free cup body ``name`` with geoms ``name_bottom`` and ``name_wall<k>``."""
+    """A free cup body ``name`` with geoms ``name_bottom`` and ``name_wall<k>``.
+
+    ``grip_geoms`` are the gripper's finger pads (already in ``spec``): each pad and each cup geom
+    get an explicit contact pair with the pad's friction and the cup's stiff solver parameters (see
+    :func:`_stiff_contact`).
+    """
     g = geometry
     body = spec.worldbody.add_body(name=name)
     body.add_freejoint(name=f"{name}_free")
@@ -159,26 +169,51 @@ def add_cup(
     )
     for geom in (bottom, *walls):
         _stiff_contact(geom)
+    for pad_name in grip_geoms:
+        pad = spec.geom(pad_name)
+        if pad is None:
+            raise ValueError(f"add_cup: no geom {pad_name!r} to grip the cup with")
+        for geom in (bottom, *walls):
+            _stiff_pair(spec, geom, pad)
     return body
 
 
+
 def _stiff_contact(geom: mujoco.MjsGeom) -> None:
-    """Stiffen ``geom``'s contacts and make its solver parameters win when they are mixed.
+    """Stiffen ``geom``'s contacts (a cup's); the cup's partners are made to agree with it.
 
     MuJoCo's soft contacts yield in proportion to the force over the effective mass, so a light cup
     squeezed by a 40 N gripper would let the finger pads sink through its 3 mm walls (onto the beans
     inside) with the default time constant. A 4 ms time constant (twice the time step) and a high
-    impedance keep the penetration around a millimetre; the large ``solmix`` weight makes these the
-    parameters of every contact the cup takes part in. Friction is not mixed but takes the larger
-    of the two geoms', so the finger pads grip the cup with their own 1.5.
+    impedance keep the penetration around a millimetre.
+
+    Two geoms of equal priority in contact average their solver parameters (MuJoCo 4.1 has no
+    per-geom mixing weight), and a higher ``priority`` would hand over the cup's condim and friction
+    too: frictionless pads would drop the cup. So the cup's parameters reach its contacts in two
+    ways instead: the finger pads touch it through explicit contact pairs (:func:`_stiff_pair`),
+    and the beans carry the same parameters (:func:`add_beans`), so their average is the cup's.
+    Against the table, the box and the bins (a cup's own weight, no squeeze) the average of the
+    two geoms' parameters applies.
     """
-    geom.solmix = 100.0
-    geom.solref = [0.004, 1.0]
-    geom.solimp = [0.95, 0.99, 0.001, 0.5, 2.0]
+    geom.solref = list(_STIFF_SOLREF)
+    geom.solimp = list(_STIFF_SOLIMP)
     geom.friction = [0.5, 0.005, 0.0001]
     # Frictionless for the beans; the finger pads (condim 4) and the table (3) raise the dimension
     # of their own contacts with the cup.
     geom.condim = 1
+
+
+def _stiff_pair(spec: mujoco.MjSpec, cup_geom: mujoco.MjsGeom, pad: mujoco.MjsGeom) -> None:
+    """An explicit contact pair of a cup geom and a finger pad: the larger condim, friction, margin
+    and gap of the two (as MuJoCo's dynamic pairs take them), with the cup's solver parameters."""
+    pair = spec.add_pair(geomname1=cup_geom.name, geomname2=pad.name)
+    pair.condim = max(cup_geom.condim, pad.condim)
+    slide, spin, roll = np.maximum(cup_geom.friction, pad.friction)
+    pair.friction = [slide, slide, spin, roll, roll]
+    pair.solref = list(_STIFF_SOLREF)
+    pair.solimp = list(_STIFF_SOLIMP)
+    pair.margin = max(cup_geom.margin, pad.margin)
+    pair.gap = max(cup_geom.gap, pad.gap)
 
 
 def add_beans(
@@ -217,6 +252,10 @@ def add_beans(
             rgba=list(rgba),
             mass=beans.mass,
             friction=[_BEAN_FRICTION, 0.005, 0.0001],
+            # The cup's solver parameters, so that a bean-cup contact (which averages the two) is
+            # as stiff as the cup's (see _stiff_contact).
+            solref=list(_STIFF_SOLREF),
+            solimp=list(_STIFF_SOLIMP),
         )
         geom.contype, geom.conaffinity = WORLD_CONTYPE, WORLD_CONAFFINITY
         # Frictionless against each other and the cup (see the module docstring); a contact's

@@ -102,7 +102,7 @@ class PickPourPlace(Task):
         )
         CONTAINER.build(spec, "container", rgba=(0.85, 0.25, 0.22, 1.0))
         BIN.build(spec, "bin", rgba=(0.3, 0.7, 0.35, 1.0))
-        containers.add_cup(spec, "cup", geometry=CUP)
+        containers.add_cup(spec, "cup", geometry=CUP, grip_geoms=robot.finger_geoms)
         self.bean_names = containers.add_beans(spec, "bean_", BEANS)
 
     def bind(self, handles: SceneHandles) -> None:

@@ -99,7 +99,7 @@ class Pouring(Task):
             geom_type=mujoco.mjtGeom.mjGEOM_CYLINDER,
         )
         BOWL.build(spec, "bowl", rgba=(0.85, 0.3, 0.25, 1.0))
-        containers.add_cup(spec, "cup", geometry=CUP)
+        containers.add_cup(spec, "cup", geometry=CUP, grip_geoms=robot.finger_geoms)
         self.bean_names = containers.add_beans(spec, "bean_", BEANS)
 
     def bind(self, handles: SceneHandles) -> None:
