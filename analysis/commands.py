@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from analysis.options import ADJUST_METHODS
+from analysis.options import ADJUST_METHODS, CONVENTIONS
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -23,8 +23,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     p.add_argument("export_dir", metavar="DIR", type=Path, help="export directory written by `teleop-study export`")
     p.add_argument("--out", required=True, type=Path, help="output directory (created if needed; files are overwritten)")
-    p.add_argument("--ddof", type=int, choices=(0, 1), default=1, help="std degrees of freedom: 1 sample std (default), 0 population std as in the thesis")
-    p.add_argument("--adjust", choices=ADJUST_METHODS, default="holm", help="p-value adjustment over the pairs of a metric (default holm)")
+    p.add_argument("--conventions", choices=tuple(CONVENTIONS), default="default",
+                   help="default: sample std, Holm, permutation Brunner-Munzel below 10 observations; thesis: population "
+                        "std, no correction, asymptotic Brunner-Munzel (how the thesis computed its figures); "
+                        "--ddof and --adjust override the preset")
+    p.add_argument("--ddof", type=int, choices=(0, 1), default=None, help="std degrees of freedom: 1 sample std (default), 0 population std as in the thesis")
+    p.add_argument("--adjust", choices=ADJUST_METHODS, default=None, help="p-value adjustment over the pairs of a metric (default holm; thesis: none)")
     p.add_argument("--alpha", type=float, default=0.05, help="significance level for marks and the report (default 0.05)")
     p.add_argument("--seed", type=int, default=0, help="seed of Monte Carlo permutation tests (default 0)")
     p.add_argument("--resamples", type=int, default=9999, help="Monte Carlo resamples when a permutation test is too large to enumerate (default 9999)")
@@ -37,7 +41,7 @@ def cmd_analyze(args: argparse.Namespace) -> int:
     from analysis.pipeline import run_analysis
 
     options = make_options(
-        ddof=args.ddof, adjust=args.adjust, alpha=args.alpha, seed=args.seed, resamples=args.resamples, figures=not args.no_figures
+        conventions=args.conventions, ddof=args.ddof, adjust=args.adjust, alpha=args.alpha, seed=args.seed, resamples=args.resamples, figures=not args.no_figures
     )
     result = run_analysis(args.export_dir, args.out, options)
     print(f"wrote {len(result.files)} files to {result.out}")

@@ -217,3 +217,19 @@ def test_analyze_help_names_the_options(capsys):
     out = capsys.readouterr().out
     for option in ("--out", "--ddof", "--adjust", "--alpha", "--seed", "--no-figures"):
         assert option in out
+
+
+def test_thesis_conventions_switch(export_dir, tmp_path):
+    out = tmp_path / "out"
+    assert main(["analyze", str(export_dir), "--out", str(out), "--conventions", "thesis", "--no-figures"]) == 0
+    tests = pd.read_csv(out / "tests.csv")
+    ran = tests[tests["p_value"].notna()]
+    assert len(ran) and (ran["p_adjusted"] == ran["p_value"]).all()
+    summary = pd.read_csv(out / "summary.csv")
+    trials = _non_practice(export_dir)
+    expected = trials.loc[(trials["task"] == "shelf") & (trials["condition"] == "pca"), "duration_s"].std(ddof=0)
+    got = summary[(summary["task"] == "shelf") & (summary["metric"] == "duration_s") & (summary["group"] == "pca")]["std"].iloc[0]
+    assert got == pytest.approx(expected)
+    report = (out / "report.md").read_text()
+    assert "`teleop-study analyze --conventions thesis` with ddof = 0, adjust = none" in report
+    assert "Brunner-Munzel (t approximation at every sample size, as in the thesis)" in report

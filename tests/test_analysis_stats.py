@@ -256,3 +256,28 @@ def test_summarize_and_compare_conditions_are_tidy():
     assert list(tests.columns) == ["task", "cohort", "metric", "test", "group_a", "group_b", "statistic", "p_value", "p_adjusted", "method", "alternative", "note"]
     assert sorted(tests["test"].unique()) == ["brunner_munzel", "mann_whitney", "mood_median", "welch_t"]
     assert (tests["alternative"] == "two-sided").all()
+
+
+def test_thesis_conventions_preset_and_explicit_overrides():
+    from analysis.errors import AnalysisError
+    from analysis.options import make_options
+
+    default, thesis = make_options(), make_options(conventions="thesis")
+    assert (default.ddof, default.adjust, default.permutation_below) == (1, "holm", 10)
+    assert (thesis.ddof, thesis.adjust, thesis.permutation_below) == (0, "none", 0)
+    assert thesis.settings().permutation_below == 0
+    assert make_options(conventions="thesis", adjust="holm").adjust == "holm"
+    with pytest.raises(AnalysisError, match="unknown conventions 'paper'; known: default, thesis"):
+        make_options(conventions="paper")
+
+
+def test_thesis_conventions_use_the_asymptotic_brunner_munzel_on_small_groups():
+    """B.20 compares 8 against 9 participants: the thesis's p is scipy's t approximation."""
+    rng = np.random.default_rng(3)
+    a, b = rng.normal(0.0, 1.0, 8), rng.normal(0.8, 1.0, 9)
+    asymptotic = brunner_munzel(a, b, settings=StatSettings(permutation_below=0))
+    assert asymptotic.method.startswith("asymptotic t approximation")
+    assert asymptotic.p_value == pytest.approx(scipy_stats.brunnermunzel(a, b).pvalue)
+    permuted = brunner_munzel(a, b, settings=StatSettings())
+    assert permuted.method.startswith("studentized permutation test")
+    assert permuted.p_value != pytest.approx(asymptotic.p_value)
