@@ -282,15 +282,21 @@ def test_pick_pour_place_outcome_just_missed_pour(scenes):
     assert status.metrics["beans_poured_out"] == n
 
 
-def test_pick_pour_place_outcome_partial(scenes):
+def test_pick_pour_place_outcomes_follow_figure_4_9(scenes):
+    """"Just Missed Pour": grasped the cup, then dropped it; "Partial": at most one subtask."""
     scene = scenes["pick_pour_place"]
     n = scene.task.cup.count
     needed = int(np.ceil(ppp.POUR_FRACTION * n))
     # Grasped, then thrown away full: the beans never left the cup (they are in the bin with it).
     status = _after_grasp_then(scene, beans=_beans(scene, in_container=0, on_table=0), cup_in_bin=True)
-    assert status.outcome == "partial" and status.metrics["beans_in_cup"] == n
-    # Poured well beside the container, but the cup ended on the table, not in the bin.
+    assert status.outcome == "just_missed_pour" and status.metrics["beans_in_cup"] == n
+    # Poured well beside the container, then the cup was let go on the table.
     status = _after_grasp_then(scene, beans=_beans(scene, in_container=0, on_table=n), cup_in_bin=False)
+    assert status.subtasks == {"grasp": True, "pour": False, "place": False}
+    assert status.outcome == "just_missed_pour"
+    # Grasped and still held at the end: one subtask.
+    hold_cup_in_gripper(scene)
+    status = scene.task.evaluate(scene.data)
     assert status.subtasks == {"grasp": True, "pour": False, "place": False}
     assert status.outcome == "partial"
     # Poured into the container and dropped beside the bin.

@@ -19,11 +19,12 @@ Predicates (bean centres are classified by volume, see :meth:`PickPourPlace.bean
 * subtask ``place``: the cup (its centre) is inside the bin and neither finger touches it;
 * outcome ``complete`` (success): grasp reached, and now the cup is in the bin and at least half
   the beans are in the container;
-* outcome ``just_missed_pour``: grasp reached and the cup is in the bin, at least half the beans
-  have been poured out of the cup (they are neither in the cup nor in the bin), but fewer than
-  half landed in the container; this is the thesis's usual failure, the pour that missed;
-* outcome ``partial``: any other episode in which a subtask was reached;
-* outcome ``failed``: no subtask was reached.
+* the other outcomes as Fig. 4.9 of the thesis defines them: ``just_missed_pour``, "successfully
+  grasped the cup but then dropped it": grasp reached, the pour not, and the fingers no longer
+  hold the cup (it was dropped, thrown into the bin, or let go anywhere), the study's usual
+  failure; ``partial``, "completed at most one subtask": any other episode in which a subtask was
+  reached (the caption has no class for grasp and pour without the throw, which also counts as
+  partial); ``failed``: no subtask was reached.
 
 Involuntary resets: the cup's origin drops below ``FELL_OFF_Z`` ("object_fell"); a robot geom
 other than the finger pads touches the table ("collision_table"); or a robot geom other than the
@@ -179,7 +180,7 @@ class PickPourPlace(Task):
         success = grasped and placed_now and poured_now
         if success:
             outcome = "complete"
-        elif grasped and placed_now and counts["beans_poured_out"] >= needed:
+        elif grasped and not subtasks["pour"] and not self.cup.grasped():
             outcome = "just_missed_pour"
         else:
             outcome = self._latch.outcome(False)
