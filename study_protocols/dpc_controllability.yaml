@@ -14,8 +14,9 @@
 # Franka Panda (19 participants, another institution): Pick, Pour and Place.
 # - Practice: three minutes of block pick and place with Cartesian mode switching.
 # - DPC against Cartesian mode switching (9 participants) or against PCA (10).
-#   The §4.2 task is named "Pick, Pour, and Place" (Fig. 4.10 c) and uses the registered
-#   `pick_pour_place` task.
+#   §4.2's Pour is "pick up a jar, pour, and place it back on the platform" (Fig. 4.10 c), not
+#   §4.1.3's throw into a bin: the registered `pick_pour_return` task (the pick-pour-place scene
+#   without the bin; the cup goes back upright on the box).
 # Everywhere:
 # - "three experimental trials with a given action map"; trial limits were "either 3 or 5 minutes
 #   depending on the task complexity": Barrier 3 min; Shelf and Pour 5 min (their mean completion
@@ -25,8 +26,10 @@
 # - Participants "could reset the task" at any time.
 # - DPC and PCA have three modes ordered by eigenvalue; Cartesian mode switching has
 #   translation-only, rotation-translation and rotation-only modes (`translation_rotation`).
-#   DPC: two hidden layers of 256 tanh units, Adam 1e-4, batch 256, 2000 epochs, sigma = 0.01,
-#   Lipschitz bound 1.0 (B.1.1), carried by the map's training config.
+#   DPC: two hidden layers of 256 tanh units, Adam 1e-4, batch 256, sigma = 0.01, Lipschitz bound
+#   1.0 (B.1.1), carried by the map's training config; the shipped checkpoints train for fewer
+#   than B.1.1's 2000 epochs and keep the best of fewer seeds (the `b11` schedule of
+#   models/checkpoints/recipes.yaml; models/checkpoints/README.md has the figures).
 schema_version: 1
 name: dpc_controllability
 title: Controlling a robot arm in modes
@@ -136,7 +139,7 @@ cohorts:
   - name: franka_dpc_vs_cartesian
     site: franka
     target_n: 9
-    description: Pick, pour and place on the Panda, DPC against Cartesian mode switching.
+    description: Pour on the Panda, DPC against Cartesian mode switching.
     practice: &franka_practice
       task: practice_blocks
       robot: panda
@@ -149,15 +152,15 @@ cohorts:
     blocks:
       - &pour
         id: pour
-        task: pick_pour_place
+        task: pick_pour_return
         robot: panda
-        title: Pick, pour and place
-        instructions: Pick up the cup, pour its contents into the container, then place the cup as shown.
+        title: Pour
+        instructions: Pick up the cup from the blue box, pour its contents into the red container, then put the cup back on the box.
         condition_order: random_permutations
         conditions:
           - name: dpc
             map: dpc
-            checkpoint: dpc_pick_pour_place.pt
+            checkpoint: dpc_pick_pour_return.pt
             n_modes: 3
           - map: cartesian_ms
             config: {mode_set: translation_rotation}
@@ -168,15 +171,15 @@ cohorts:
   - name: franka_dpc_vs_pca
     site: franka
     target_n: 10
-    description: Pick, pour and place on the Panda, DPC against PCA.
+    description: Pour on the Panda, DPC against PCA.
     practice: *franka_practice
     blocks:
       - <<: *pour
         conditions:
           - name: dpc
             map: dpc
-            checkpoint: dpc_pick_pour_place.pt
+            checkpoint: dpc_pick_pour_return.pt
             n_modes: 3
           - map: pca
-            checkpoint: pca_pick_pour_place.pt
+            checkpoint: pca_pick_pour_return.pt
             n_modes: 3

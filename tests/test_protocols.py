@@ -317,18 +317,19 @@ def test_dpc_controllability_follows_section_4_2():
     assert baselines == {"dpc_1mode", "cartesian_ms", "pca"}
     for design in franka:
         (pour,) = design.blocks
-        assert pour.task == "pick_pour_place" and protocol.robot_of(pour.robot) == "panda"
+        assert pour.task == "pick_pour_return" and protocol.robot_of(pour.robot) == "panda"
         assert design.practice.map == "cartesian_ms" and design.practice.task == "practice_blocks"
         assert {c.map for c in pour.conditions} - {"dpc"} <= {"cartesian_ms", "pca"}
     cartesian = [c for d in designs.values() for b in d.blocks for c in b.conditions if c.map == "cartesian_ms"]
     assert all(c.config == {"mode_set": "translation_rotation"} for c in cartesian)
 
 
-def test_demo_is_small():
+def test_demo_is_small_and_shows_a_learned_map():
     protocol, _ = load_protocol(PROTOCOL_DIR / "demo.yaml")
     plan = build_plan(protocol, "main", 0, protocol.seed)
     trials = [s for s in plan.steps if s.kind == "trial"]
-    assert {s.map for s in trials} == {"cartesian_ms", "joint_ms"}
+    assert {s.map for s in trials} == {"cartesian_ms", "joint_ms", "scl"}
+    assert {s.checkpoint for s in trials if s.map == "scl"} == {"scl_pick_place.pt"}
     assert sum(s.time_limit_s for s in trials) <= 300
 
 
@@ -342,7 +343,7 @@ def run_cli(*args: str) -> subprocess.CompletedProcess:
 def test_cli_validate_accepts_and_refuses(tmp_path):
     ok = run_cli("protocol", "validate", str(PROTOCOL_DIR / "demo.yaml"))
     assert ok.returncode == 0, ok.stderr
-    assert "is a valid protocol 'demo'" in ok.stdout and "2 counterbalancing sequences" in ok.stdout
+    assert "is a valid protocol 'demo'" in ok.stdout and "6 counterbalancing sequences" in ok.stdout
     data = yaml.safe_load((PROTOCOL_DIR / "demo.yaml").read_text())
     data["blocks"][0]["test"]["time_limit_s"] = -1
     data["blocks"][0]["conditions"][1]["map"] = "no_such_map_xyz"

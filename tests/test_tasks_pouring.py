@@ -15,7 +15,7 @@ from server.sim.tasks import pick_pour_place as ppp
 from server.sim.tasks import pouring
 from server.sim.tasks.base import Waypoint
 
-TASKS = ("pouring", "pick_pour_place")
+TASKS = ("pouring", "pick_pour_place", "pick_pour_return")
 
 
 @pytest.fixture(scope="module")
@@ -365,3 +365,28 @@ def test_a_pinched_cup_takes_the_cups_stiff_contact_and_keeps_its_beans(name, ro
     assert scene.task.cup.grasped()
     assert abs(d.xpos[cup][2] - height) < 0.5e-3
     assert scene.task.cup.beans_in_cup(d).sum() == scene.task.cup.count
+
+
+def test_pick_pour_return_puts_the_cup_back_on_the_platform(scenes):
+    """§4.2's Pour: the scene has no bin, the cup standing on the box at the start is not placed,
+    and it counts as placed once grasped, then upright on the box top again and let go."""
+    scene = scenes["pick_pour_return"]
+    scene.reset(0)
+    assert "bin" not in [scene.model.body(i).name for i in range(scene.model.nbody)]
+    status = scene.task.evaluate(scene.data)
+    assert not any(status.subtasks.values()) and status.outcome == "failed"
+    hold_cup_in_gripper(scene)
+    assert scene.task.evaluate(scene.data).subtasks["grasp"]
+    scene.data.ctrl[scene.gripper_actuator_id] = scene.robot.gripper_ctrl(0.0)
+    scene.task.cup.fill(scene.data, (*ppp.BOX_CENTRE, ppp.BOX_TOP), np.random.default_rng(0))  # full, on the box
+    step(scene, 0.3)
+    status = scene.task.evaluate(scene.data)
+    assert status.subtasks == {"grasp": True, "pour": False, "place": True}
+    assert not status.success and status.outcome == "just_missed_pour"
+    # On its side on the box top is not placed.
+    scene.reset(1)
+    hold_cup_in_gripper(scene)
+    scene.task.evaluate(scene.data)
+    scene.data.ctrl[scene.gripper_actuator_id] = scene.robot.gripper_ctrl(0.0)
+    set_free_pose(scene.model, scene.data, "cup", (*ppp.BOX_CENTRE, ppp.BOX_TOP + 0.03), quat=(0.7071068, 0.7071068, 0.0, 0.0))
+    assert not scene.task.cup_placed(scene.data)

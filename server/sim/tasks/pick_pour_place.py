@@ -1,7 +1,11 @@
-"""Pick, pour and place (thesis §4.1.3, Fig. 4.6; the "Pour" task of §4.2 on the Franka), in 3 min.
+"""Pick, pour and place (thesis §4.1.3, Fig. 4.6), in 3 min, and its §4.2 variant.
 
-Take a cup of beans from the top of a box (blue), empty it into the middle container (red), and
-throw the cup into the bin in the far corner (green).
+``pick_pour_place``: take a cup of beans from the top of a box (blue), empty it into the middle
+container (red), and throw the cup into the bin in the far corner (green).
+
+``pick_pour_return`` (:class:`PickPourReturn`), the "Pour" task of §4.2 on the Franka: "pick up a
+jar, pour, and place it back on the platform": the same scene without the bin, and the cup goes
+back upright on the box top.
 
 Layout (world frame, table top z = 0, robot base at the origin facing +x), in [m]:
 
@@ -95,6 +99,8 @@ class PickPourPlace(Task):
     object_names: ClassVar[tuple[str, ...]] = ("cup",)
     #: Side-grasp heading [rad] of the expert per robot name, chosen on first use.
     _headings: ClassVar[dict[str, float]] = {}
+    #: Whether the scene has the bin the cup is thrown into.
+    with_bin: ClassVar[bool] = True
 
     def build(self, spec: mujoco.MjSpec, robot: RobotInfo) -> None:
         containers.configure_physics(spec)
@@ -102,7 +108,8 @@ class PickPourPlace(Task):
             spec, "box", pos=(*BOX_CENTRE, BOX_HALF[2]), half_size=BOX_HALF, rgba=(0.25, 0.45, 0.85, 1.0)
         )
         CONTAINER.build(spec, "container", rgba=(0.85, 0.25, 0.22, 1.0))
-        BIN.build(spec, "bin", rgba=(0.3, 0.7, 0.35, 1.0))
+        if self.with_bin:
+            BIN.build(spec, "bin", rgba=(0.3, 0.7, 0.35, 1.0))
         containers.add_cup(spec, "cup", geometry=CUP, grip_geoms=robot.finger_geoms)
         self.bean_names = containers.add_beans(spec, "bean_", BEANS)
 
@@ -113,7 +120,7 @@ class PickPourPlace(Task):
             handles, cup="cup", bean_names=self.bean_names, geometry=CUP, beans=BEANS
         )
         self._table_geoms = frozenset({m.geom("table").id})
-        fixture_bodies = {m.body("container").id, m.body("bin").id}
+        fixture_bodies = {m.body("container").id} | ({m.body("bin").id} if self.with_bin else set())
         self._fixture_geoms = frozenset(
             {m.geom("box").id} | {g for g in range(m.ngeom) if m.geom_bodyid[g] in fixture_bodies}
         )
@@ -135,7 +142,11 @@ class PickPourPlace(Task):
         return pos + mat[:, 2] * (CUP.height / 2)
 
     def cup_in_bin(self, data: mujoco.MjData) -> bool:
-        return bool(BIN.contains(self.cup_centre(data)[None, :])[0])
+        return self.with_bin and bool(BIN.contains(self.cup_centre(data)[None, :])[0])
+
+    def cup_placed(self, data: mujoco.MjData) -> bool:
+        """Where the last subtask puts the cup: in the bin."""
+        return self.cup_in_bin(data)
 
     def bean_counts(self, data: mujoco.MjData) -> dict[str, int]:
         """Beans in the cup, in the container, in the bin, and poured out (neither in the cup nor
@@ -143,7 +154,7 @@ class PickPourPlace(Task):
         positions = self.cup.beans.positions(data)
         in_cup = self.cup.beans_in_cup(data)
         in_container = CONTAINER.contains(positions) & ~in_cup
-        in_bin = BIN.contains(positions) & ~in_cup
+        in_bin = (BIN.contains(positions) if self.with_bin else np.zeros(len(positions), dtype=bool)) & ~in_cup
         poured = ~in_cup & ~in_bin
         return {
             "beans_in_cup": int(in_cup.sum()),
@@ -174,7 +185,7 @@ class PickPourPlace(Task):
         needed = math.ceil(POUR_FRACTION * self.cup.count)
         grasp_now = self.cup.grasped() and cup_pos[2] > BOX_TOP + LIFT_HEIGHT
         poured_now = counts["beans_in_container"] >= needed
-        placed_now = self.cup_in_bin(data) and not self.cup.touched_by_fingers()
+        placed_now = self._latch.flags["grasp"] and self.cup_placed(data) and not self.cup.touched_by_fingers()
         subtasks = self._latch.update({"grasp": grasp_now, "pour": poured_now, "place": placed_now})
         grasped = subtasks["grasp"]
         success = grasped and placed_now and poured_now
@@ -243,8 +254,6 @@ class PickPourPlace(Task):
         angle: float,
         drop: np.ndarray,
     ) -> list[Waypoint]:
-        rot = containers.side_grasp_rotation(heading)
-        over_bin = np.array([drop[0], drop[1], CARRY_HEIGHT])
         return (
             containers.grasp_cup_plan(
                 cup_pos,
@@ -261,10 +270,54 @@ class PickPourPlace(Task):
                 carry_height=CARRY_HEIGHT,
                 lead=POUR_LEAD,
             )
-            + [
-                Waypoint(over_bin, rot, gripper=1.0, tolerance_m=0.015, max_speed=0.25),
-                Waypoint(drop, rot, gripper=1.0, tolerance_m=0.01, max_speed=0.15),
-                Waypoint(drop, rot, gripper=0.0, hold_s=0.6, tolerance_m=0.02, max_speed=0.05),
-                Waypoint(drop + [0.0, 0.0, 0.06], rot, gripper=0.0, tolerance_m=0.02, max_speed=0.2),
-            ]
+            + self._finish_plan(heading, drop)
         )
+
+    def _finish_plan(self, heading: float, drop: np.ndarray) -> list[Waypoint]:
+        """After the pour: carry the cup over the bin, open the fingers from ``drop``, rise."""
+        rot = containers.side_grasp_rotation(heading)
+        over_bin = np.array([drop[0], drop[1], CARRY_HEIGHT])
+        return [
+            Waypoint(over_bin, rot, gripper=1.0, tolerance_m=0.015, max_speed=0.25),
+            Waypoint(drop, rot, gripper=1.0, tolerance_m=0.01, max_speed=0.15),
+            Waypoint(drop, rot, gripper=0.0, hold_s=0.6, tolerance_m=0.02, max_speed=0.05),
+            Waypoint(drop + [0.0, 0.0, 0.06], rot, gripper=0.0, tolerance_m=0.02, max_speed=0.2),
+        ]
+
+
+#: The cup counts as back on the platform with its centre this close to the box's axis [m], its
+#: bottom this close to the box top [m] and its axis this close to vertical (cosine).
+PLATFORM_TOLERANCE = 0.05
+PLATFORM_Z_TOLERANCE = 0.01
+PLATFORM_UPRIGHT_COS = 0.9
+
+
+@register_task
+class PickPourReturn(PickPourPlace):
+    """Thesis §4.2's Pour: "pick up a jar, pour, and place it back on the platform".
+
+    The scene of :class:`PickPourPlace` without the bin; the last subtask ``place`` is the cup
+    standing upright on the box top again (within :data:`PLATFORM_TOLERANCE` of its axis) and let
+    go. Outcomes and involuntary resets as in pick_pour_place; the expert sets the cup down where
+    it picked it up.
+    """
+
+    name = "pick_pour_return"
+    description = (
+        "Pick up the cup from the top of the blue box, empty its beans into the red container, "
+        "and put the cup back on the box."
+    )
+    with_bin: ClassVar[bool] = False
+    _headings: ClassVar[dict[str, float]] = {}
+
+    def cup_placed(self, data: mujoco.MjData) -> bool:
+        pos, _ = self.cup.cup_pose(data)
+        return (
+            math.hypot(pos[0] - BOX_CENTRE[0], pos[1] - BOX_CENTRE[1]) < PLATFORM_TOLERANCE
+            and abs(pos[2] - BOX_TOP) < PLATFORM_Z_TOLERANCE
+            and self.cup.upright_cos(data) > PLATFORM_UPRIGHT_COS
+        )
+
+    def _finish_plan(self, heading: float, drop: np.ndarray) -> list[Waypoint]:
+        """After the pour: set the cup down on the box top where it stood, let go, back out, rise."""
+        return containers.place_cup_plan(np.array([*BOX_CENTRE, BOX_TOP]), heading=heading, carry_height=CARRY_HEIGHT)
