@@ -140,3 +140,73 @@ def test_rebinding_shows_another_scene_on_the_same_server(streamer):
     assert streamer.port == port and streamer.running
     assert {b.name for b in streamer.batches} >= {"/dynamic/box", "/static/box"}
     assert streamer.push() >= 0.0
+
+
+def _viser_bytes(message) -> bytes:
+    import msgspec
+
+    return msgspec.msgpack.encode(message.as_serializable_dict())
+
+
+def test_the_viewer_relay_passes_camera_reports_only():
+    """A browser's ShareUrlRequest (viser would open a public tunnel to the viewer), GUI input and
+    junk never reach the session's viser server; the camera report does."""
+    import queue
+    import threading
+
+    import viser
+    import websockets.asyncio.server
+    from starlette.applications import Starlette
+    from starlette.routing import WebSocketRoute
+    from starlette.testclient import TestClient
+    from viser import _messages
+
+    from server.live.proxy import relay_viewer
+
+    received: list[str] = []
+    ports: queue.Queue = queue.Queue()
+    loop = asyncio.new_event_loop()
+    stop = loop.create_future()
+
+    async def record(connection) -> None:
+        async for frame in connection:
+            received.append(frame)
+
+    async def upstream() -> None:
+        async with websockets.asyncio.server.serve(record, "127.0.0.1", 0) as server:
+            ports.put(server.sockets[0].getsockname()[1])
+            await stop
+
+    thread = threading.Thread(target=loop.run_until_complete, args=(upstream(),), daemon=True)
+    thread.start()
+    port = ports.get(timeout=5)
+
+    async def endpoint(websocket) -> None:
+        await relay_viewer(websocket, port)
+
+    camera = _messages.ViewerCameraMessage(
+        wxyz=(1.0, 0.0, 0.0, 0.0), position=(1.0, 0.0, 0.5), fov=1.0, near=0.01, far=100.0,
+        image_height=600, image_width=800, look_at=(0.0, 0.0, 0.0), up_direction=(0.0, 0.0, 1.0),
+    )
+    try:
+        client = TestClient(Starlette(routes=[WebSocketRoute("/viewer", endpoint)]))
+        with client.websocket_connect("/viewer", subprotocols=[f"viser-v{viser.__version__}"]) as ws:
+            ws.send_bytes(_viser_bytes(_messages.ShareUrlRequest()))
+            ws.send_bytes(_viser_bytes(_messages.ShareUrlDisconnect()))
+            ws.send_bytes(b"\xc1 not msgpack")
+            ws.send_bytes(_viser_bytes(camera))
+            for _ in range(200):
+                if received:
+                    break
+                threading.Event().wait(0.01)
+    finally:
+        loop.call_soon_threadsafe(stop.set_result, None)
+        thread.join(timeout=5)
+    import msgspec
+
+    assert [msgspec.msgpack.decode(frame)["type"] for frame in received] == ["ViewerCameraMessage"]
+
+
+def test_a_session_viewer_refuses_to_open_a_share_url(streamer):
+    assert streamer._server.request_share_url() is None
+    assert streamer._server._share_tunnel is None

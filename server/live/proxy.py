@@ -47,26 +47,34 @@ def viewer_html() -> tuple[bytes, bytes]:
     return raw, gzip.compress(raw, compresslevel=6)
 
 
-def _is_camera_report(data: bytes) -> bool:
-    """Whether a browser→viser message (plain msgpack) is a ``ViewerCameraMessage``."""
+#: The browser→viser messages the relay passes on: the camera reports, which viser needs to count a
+#: viewer and which orbiting the view sends. The pages use no viser GUI, clicks or uploads, so
+#: everything else a browser sends is dropped; among it ``ShareUrlRequest``, which would make the
+#: viser server open a public tunnel to the viewer.
+ALLOWED_CLIENT_MESSAGES = frozenset({"ViewerCameraMessage"})
+
+
+def client_message_type(data: bytes) -> str | None:
+    """The ``type`` of a browser→viser message (plain msgpack), or None if it is not one."""
     import msgspec
 
     try:
         message = msgspec.msgpack.decode(data)
     except msgspec.DecodeError:
-        return False
-    return isinstance(message, dict) and message.get("type") == "ViewerCameraMessage"
+        return None
+    kind = message.get("type") if isinstance(message, dict) else None
+    return kind if isinstance(kind, str) else None
 
 
-async def relay_viewer(websocket: WebSocket, port: int, *, read_only: bool = False) -> None:
+async def relay_viewer(websocket: WebSocket, port: int) -> None:
     """Accept ``websocket`` and relay it to the viser server on ``127.0.0.1:port`` until closed.
+
+    Everything viser sends reaches the browser; of what the browser sends, only the message types
+    in :data:`ALLOWED_CLIENT_MESSAGES` reach viser (for participants and observers alike).
 
     Args:
         websocket: The browser's connection, already authorised, not yet accepted.
         port: The session's viser port.
-        read_only: Pass on only the browser's camera reports (viser counts a viewer once it has
-            reported its camera) and drop everything else it sends (clicks, GUI input), for
-            observers such as the experimenter's live view.
     """
     import websockets.asyncio.client
     import websockets.exceptions
@@ -95,7 +103,7 @@ async def relay_viewer(websocket: WebSocket, port: int, *, read_only: bool = Fal
             data = message.get("bytes")
             if data is None or len(data) > MAX_CLIENT_FRAME_BYTES:
                 continue
-            if not read_only or _is_camera_report(data):
+            if client_message_type(data) in ALLOWED_CLIENT_MESSAGES:
                 await upstream.send(data)
 
     async def viser_to_browser() -> None:

@@ -42,6 +42,11 @@ def quiet_viser():
             rich.reconfigure()
 
 
+def _no_share_url(verbose: bool = True) -> None:
+    """Stands in for ``ViserServer.request_share_url``: a session's viewer is never shared."""
+    return None
+
+
 @dataclass
 class StreamStats:
     """Wall time spent pushing frames, in [s] (the cost on the simulation thread)."""
@@ -119,6 +124,10 @@ class SceneStreamer:
         with quiet_viser():
             server = viser.ViserServer(host=self.host, port=0, verbose=False)
         logging.getLogger("websockets").setLevel(logging.WARNING)
+        # viser answers a client's ShareUrlRequest by opening a public tunnel to this server; its
+        # handler looks the method up on the instance, so this one refuses (the relay also drops
+        # the message, see server/live/proxy.py).
+        server.request_share_url = _no_share_url
         self._server = server
         self.port = int(server.get_port())
         server.gui.configure_theme(show_logo=False, show_share_button=False, dark_mode=False)

@@ -374,7 +374,7 @@ async def live_viewer_socket(websocket: WebSocket, participant_id: int) -> None:
     if user is None or session is None or session.viewer_port is None:
         await websocket.close(code=1008)
         return
-    await relay_viewer(websocket, session.viewer_port, read_only=True)
+    await relay_viewer(websocket, session.viewer_port)
 
 
 # ---- demonstrations ------------------------------------------------------------------------------
