@@ -504,3 +504,28 @@ def test_answers_are_validated():
     answers["pair:mental|physical"] = 2
     with pytest.raises(SurveyAnswerError, match="must be 0 \\(first subscale chosen\\) or 1"):
         weighted.validate_answers(answers)
+
+
+@pytest.mark.parametrize("checkpoint", ["/etc/passwd", "../secret.pt", "maps/../../x.pt", "~/x.pt", "..\\x.pt"])
+def test_a_checkpoint_outside_the_checkpoint_dir_is_refused_without_probing_it(checkpoint, tmp_path):
+    """A protocol can name no file outside the checkpoint directory, and learns nothing about one."""
+    data = minimal()
+    data["blocks"][0]["conditions"][1]["checkpoint"] = checkpoint
+    for checkpoint_dir in (None, tmp_path):
+        message = problems(data, checkpoint_dir=checkpoint_dir)
+        assert f"checkpoint {checkpoint!r} must be a relative path inside the checkpoint directory" in message
+        assert "not found" not in message
+
+
+def test_a_checkpoint_linked_out_of_the_checkpoint_dir_is_refused(tmp_path):
+    from server.protocols import resolve_checkpoint
+
+    outside = tmp_path / "outside.pt"
+    outside.write_bytes(b"x")
+    inside = tmp_path / "maps"
+    inside.mkdir()
+    (inside / "link.pt").symlink_to(outside)
+    (inside / "real.pt").write_bytes(b"x")
+    assert resolve_checkpoint("real.pt", inside) == (inside / "real.pt").resolve()
+    with pytest.raises(ValueError, match="resolves outside the checkpoint directory"):
+        resolve_checkpoint("link.pt", inside)

@@ -15,6 +15,7 @@ from fastapi.responses import JSONResponse
 from sqlalchemy import Engine
 
 from server import __version__
+from server.api.limits import BodyLimit
 from server.core.config import Settings
 from server.errors import TeleopStudyError, UnknownNameError
 from server.protocols import ProtocolError, SurveyAnswerError
@@ -86,6 +87,8 @@ def create_app(settings: Settings | None = None, *, engine: Engine | None = None
     app.state.engine = engine
     app.state.session_factory = make_session_factory(engine)
     app.state.login_throttle = accounts.LoginThrottle()
+    # Outside every route: no body larger than the cap is read, whatever the route or login.
+    app.add_middleware(BodyLimit, max_bytes=settings.max_request_bytes)
 
     @app.exception_handler(TeleopStudyError)
     async def _known_error(_request: Request, exc: TeleopStudyError) -> JSONResponse:

@@ -15,6 +15,9 @@ from pydantic_settings import BaseSettings, SettingsConfigDict
 
 #: The repository (or installed source tree) root; the demo protocol and data dir default under it.
 PROJECT_ROOT = Path(__file__).resolve().parents[2]
+#: The trained action maps that ship with the package (relative ``checkpoint:`` paths of the shipped
+#: protocols name files here; see models/checkpoints/README.md).
+SHIPPED_CHECKPOINT_DIR = PROJECT_ROOT / "models" / "checkpoints"
 DEFAULT_DATA_DIR = Path("data")
 DEFAULT_DB_FILE = "teleop-study.db"
 
@@ -34,12 +37,15 @@ class Settings(BaseSettings):
         port: TCP port of the HTTP server.
         public_base_url: Origin that participant links start with (``https://study.example.org``);
             None means ``http://<host>:<port>``.
-        checkpoint_dir: Directory that relative ``checkpoint:`` paths of protocols resolve against.
+        checkpoint_dir: Directory that relative ``checkpoint:`` paths of protocols resolve against;
+            default the checkpoints that ship with the package, wherever it is installed.
         demo_protocol: Protocol that ``serve`` creates as a study when no study of its name exists.
         auth_token_ttl_s: Lifetime of an experimenter login token, in [s].
         sqlite_busy_timeout_ms: How long an SQLite writer waits for the lock, in [ms].
         max_live_sessions: Participants who can be on a trial page at once (one simulation process
             each; eight hold 100 Hz on a 2-core machine, see the README's Performance section).
+        max_request_bytes: Largest request body any route accepts, in [bytes]; larger ones get 413
+            before they are read (a protocol upload is a few kB).
     """
 
     model_config = SettingsConfigDict(env_prefix="TELEOP_", extra="forbid")
@@ -50,11 +56,12 @@ class Settings(BaseSettings):
     host: str = "127.0.0.1"
     port: int = Field(default=8000, ge=1, le=65535)
     public_base_url: str | None = None
-    checkpoint_dir: Path = Path("models/checkpoints")
+    checkpoint_dir: Path = SHIPPED_CHECKPOINT_DIR
     demo_protocol: Path = PROJECT_ROOT / "study_protocols" / "demo.yaml"
     auth_token_ttl_s: float = Field(default=12 * 3600.0, gt=0, allow_inf_nan=False)
     sqlite_busy_timeout_ms: int = Field(default=10_000, ge=0)
     max_live_sessions: int = Field(default=8, ge=1, le=256)
+    max_request_bytes: int = Field(default=2 * 1024 * 1024, ge=1024)
 
     @field_validator("public_base_url")
     @classmethod

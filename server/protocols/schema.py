@@ -26,7 +26,7 @@ from __future__ import annotations
 import string
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from pathlib import Path
+from pathlib import Path, PurePosixPath
 from typing import Annotated, Any, Literal
 
 from pydantic import (
@@ -169,8 +169,10 @@ class MapChoice(StrictModel):
 
     Attributes:
         map: Registered action map name (``cartesian_ms``, ``scl``, ...).
-        checkpoint: Trained weights, for learned maps. A relative path resolves against the checkpoint
-            directory (``--checkpoint-dir`` / ``TELEOP_CHECKPOINT_DIR``, default ``models/checkpoints``).
+        checkpoint: Trained weights, for learned maps: a path inside the checkpoint directory
+            (``--checkpoint-dir`` / ``TELEOP_CHECKPOINT_DIR``, default the checkpoints shipped in the
+            package, ``models/checkpoints``), relative and without ``..``, so that a protocol can
+            name no other file on the server.
         config: Fields of the map's config dataclass (for ``cartesian_ms``: ``mode_set`` and speeds).
             For learned maps only the fields that need no retraining (``n_modes`` of ``pca`` and
             ``dpc``); the rest come from the checkpoint.
@@ -188,6 +190,13 @@ class MapChoice(StrictModel):
     def _map_registered(cls, value: str, info: ValidationInfo) -> str:
         names = _names(info)
         return _known("action map", value, names.maps) if names is not None else value
+
+    @field_validator("checkpoint")
+    @classmethod
+    def _checkpoint_inside(cls, value: str | None) -> str | None:
+        if value is not None:
+            checkpoint_inside_problem(value)
+        return value
 
     @model_validator(mode="after")
     def _map_details(self, info: ValidationInfo) -> MapChoice:
@@ -233,10 +242,29 @@ class MapChoice(StrictModel):
         return config
 
 
+def checkpoint_inside_problem(checkpoint: str) -> None:
+    """Raise ValueError unless ``checkpoint`` is a relative path that stays inside its directory."""
+    pure = PurePosixPath(checkpoint.replace("\\", "/"))
+    if not checkpoint.strip() or pure.is_absolute() or checkpoint.startswith("~") or ".." in pure.parts:
+        raise ValueError(
+            f"checkpoint {checkpoint!r} must be a relative path inside the checkpoint directory, "
+            "without '..' (put the file under TELEOP_CHECKPOINT_DIR)"
+        )
+
+
 def resolve_checkpoint(checkpoint: str, checkpoint_dir: Path) -> Path:
-    """The file a ``checkpoint:`` entry names: absolute as written, relative under ``checkpoint_dir``."""
-    path = Path(checkpoint).expanduser()
-    return path if path.is_absolute() else Path(checkpoint_dir) / path
+    """The file a ``checkpoint:`` entry names, under ``checkpoint_dir``.
+
+    Raises:
+        ValueError: The entry is absolute, holds ``..``, or resolves (through a link) outside the
+            directory.
+    """
+    checkpoint_inside_problem(checkpoint)
+    root = Path(checkpoint_dir).resolve()
+    path = (root / checkpoint).resolve()
+    if not path.is_relative_to(root):
+        raise ValueError(f"checkpoint {checkpoint!r} resolves outside the checkpoint directory {root}")
+    return path
 
 
 class Condition(MapChoice):
