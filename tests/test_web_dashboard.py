@@ -170,3 +170,27 @@ def test_simulated_participants_are_marked_in_the_live_views(dash):
     # A person is never marked.
     person = participant_row(app, people[0].token)
     assert "simulated</span>" not in client.get(f"/dashboard/live/{person.id}").text
+
+
+def test_malformed_requests_get_a_clear_4xx_not_a_server_error(dash):
+    """Each of these once answered 500."""
+    client, app, people = dash
+    login(client, "erin")
+    huge = 10**23
+    for path in (f"/dashboard/studies/{huge}", f"/dashboard/live/{huge}", f"/dashboard/live/{huge}/status"):
+        response = client.get(path)
+        assert response.status_code == 422, (path, response.status_code)
+    with app.state.session_factory() as db:
+        user = accounts.authenticate(db, username="erin", password=PASSWORD)
+        token, _ = accounts.issue_token(db, user, ttl_s=60)
+    for ref in (str(huge), "²", "0"):
+        response = client.get(f"/api/studies/{ref}", headers={"Authorization": f"Bearer {token}"})
+        assert response.status_code == 404 and "no study" in response.json()["detail"], (ref, response.text)
+    fields = "&".join(f"f{i}=x" for i in range(300))
+    response = client.post("/dashboard/studies/1/enrol", content=fields, headers={
+        **ORIGIN, "content-type": "application/x-www-form-urlencoded"})
+    assert response.status_code == 400 and response.json()["detail"] == "the form has more than 50 fields"
+    response = client.post(f"/p/{people[1].token}/consent", content=fields, headers={
+        **ORIGIN, "content-type": "application/x-www-form-urlencoded"})
+    assert response.status_code == 400 and response.json()["detail"] == "the form has more than 200 fields"
+    assert client.get("/static/web/dashboard.js").status_code == 404

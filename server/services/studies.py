@@ -14,7 +14,7 @@ from server.protocols import Protocol, from_snapshot, snapshot
 from server.services import audit
 from server.services._tx import committing
 from server.services.errors import ConflictError, NotFoundError
-from server.storage.models import Participant, ProtocolVersion, Study
+from server.storage.models import MAX_ROW_ID, Participant, ProtocolVersion, Study
 
 EnrolmentState = Literal["open", "paused", "closed"]
 
@@ -118,8 +118,10 @@ def lock_study(db: Session, study_id: int) -> Study:
 
 def get_study(db: Session, ref: int | str) -> Study:
     """A study by id or by name; an unknown one lists the known names."""
-    if isinstance(ref, int) or (isinstance(ref, str) and ref.isdigit()):
-        study = db.get(Study, int(ref))
+    if isinstance(ref, str) and ref.isascii() and ref.isdigit():
+        ref = int(ref)
+    if isinstance(ref, int):
+        study = db.get(Study, ref) if 0 < ref <= MAX_ROW_ID else None
     else:
         study = db.scalar(select(Study).where(Study.name == ref))
     if study is None:

@@ -22,7 +22,6 @@ import math
 import time
 from pathlib import Path
 from typing import Any
-from urllib.parse import parse_qs
 
 from fastapi import APIRouter, Request, WebSocket
 from fastapi.responses import JSONResponse, RedirectResponse, Response
@@ -40,7 +39,7 @@ from server.sim.demos import Episode, save_demos
 from server.sim.tasks import get_task, task_names
 from server.storage.models import Participant, Study, User
 from server.web.participant import viewer_response
-from server.web.rendering import origin_allowed, render
+from server.web.rendering import RowId, origin_allowed, read_form, render
 from server.web.runtime import WebRuntime
 
 COOKIE = "teleop_dashboard"
@@ -78,11 +77,7 @@ def _forbidden(message: str = "your role may not do this") -> Response:
 
 
 async def _form(request: Request) -> dict[str, str]:
-    body = await request.body()
-    if len(body) > MAX_FORM_BYTES:
-        return {}
-    parsed = parse_qs(body.decode("utf-8", errors="replace"), keep_blank_values=True, max_num_fields=50)
-    return {key: values[-1] for key, values in parsed.items()}
+    return await read_form(request, max_bytes=MAX_FORM_BYTES, max_fields=50)
 
 
 def _control_user(request: Request) -> tuple[User | None, Response | None]:
@@ -203,7 +198,7 @@ def overview(request: Request) -> Response:
 
 
 @router.get("/studies/{study_id}")
-def study_page(study_id: int, request: Request) -> Response:
+def study_page(study_id: RowId, request: Request) -> Response:
     user = _user(request)
     if user is None:
         return _login_redirect()
@@ -232,7 +227,7 @@ def study_page(study_id: int, request: Request) -> Response:
 
 
 @router.post("/studies/{study_id}/enrol")
-async def enrol(study_id: int, request: Request) -> Response:
+async def enrol(study_id: RowId, request: Request) -> Response:
     user, refused = _control_user(request)
     if refused is not None:
         return refused
@@ -276,13 +271,13 @@ def _ago(moment: dt.datetime | None) -> str:
 # ---- the live view -------------------------------------------------------------------------------
 
 
-def _live_session(request, participant_id: int):
+def _live_session(request, participant_id: RowId):
     binding = _runtime(request).binding(participant_id)
     return None if binding is None else binding.session
 
 
 @router.get("/live/{participant_id}")
-def live_page(participant_id: int, request: Request) -> Response:
+def live_page(participant_id: RowId, request: Request) -> Response:
     user = _user(request)
     if user is None:
         return _login_redirect()
@@ -328,7 +323,7 @@ def session_status(session) -> dict[str, Any]:
 
 
 @router.get("/live/{participant_id}/status")
-def live_status(participant_id: int, request: Request) -> Response:
+def live_status(participant_id: RowId, request: Request) -> Response:
     if _user(request) is None:
         return JSONResponse({"detail": "log in first"}, status_code=401)
     session = _live_session(request, participant_id)
@@ -338,7 +333,7 @@ def live_status(participant_id: int, request: Request) -> Response:
 
 
 @router.post("/live/{participant_id}/{action}")
-def live_control(participant_id: int, action: str, request: Request) -> Response:
+def live_control(participant_id: RowId, action: str, request: Request) -> Response:
     _user_row, refused = _control_user(request)
     if refused is not None:
         return refused
@@ -358,14 +353,14 @@ def live_control(participant_id: int, action: str, request: Request) -> Response
 
 
 @router.get("/live/{participant_id}/viewer/")
-def live_viewer_page(participant_id: int, request: Request) -> Response:
+def live_viewer_page(participant_id: RowId, request: Request) -> Response:
     if _user(request) is None:
         return _login_redirect()
     return viewer_response(request)
 
 
 @router.websocket("/live/{participant_id}/viewer")
-async def live_viewer_socket(websocket: WebSocket, participant_id: int) -> None:
+async def live_viewer_socket(websocket: WebSocket, participant_id: RowId) -> None:
     if not origin_allowed(websocket, _runtime(websocket).settings.public_base_url):
         await websocket.close(code=1008)
         return

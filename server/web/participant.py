@@ -25,7 +25,6 @@ import logging
 import math
 import time
 from typing import Any
-from urllib.parse import parse_qs
 
 from fastapi import APIRouter, Request, WebSocket
 from fastapi.responses import RedirectResponse, Response
@@ -44,7 +43,7 @@ from server.services.errors import ConflictError, NotFoundError
 from server.sim.tasks import get_task
 from server.storage.models import Participant
 from server.web import flow
-from server.web.rendering import VIEWER_CSP, origin_allowed, render, static_response
+from server.web.rendering import VIEWER_CSP, origin_allowed, read_form, render, static_response
 from server.web.runtime import WebRuntime
 
 log = logging.getLogger(__name__)
@@ -181,11 +180,7 @@ def _render_survey(view: flow.ParticipantView, token: str, *, values=None, error
 
 
 async def _form(request: Request) -> dict[str, str]:
-    body = await request.body()
-    if len(body) > MAX_FORM_BYTES:
-        return {}
-    parsed = parse_qs(body.decode("utf-8", errors="replace"), keep_blank_values=True, max_num_fields=200)
-    return {key: values[-1] for key, values in parsed.items()}
+    return await read_form(request, max_bytes=MAX_FORM_BYTES, max_fields=200)
 
 
 def _redirect(token: str) -> Response:

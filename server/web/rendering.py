@@ -10,10 +10,14 @@ import functools
 import hashlib
 import re
 from importlib import resources
+from typing import Annotated
+from urllib.parse import parse_qs
 
-from fastapi import HTTPException, Request, Response
+from fastapi import HTTPException, Path, Request, Response
 from fastapi.responses import HTMLResponse
 from markupsafe import Markup, escape
+
+from server.storage.models import MAX_ROW_ID
 
 STATIC_FILES = {
     "style.css": "text/css; charset=utf-8",
@@ -21,10 +25,28 @@ STATIC_FILES = {
     "trial.js": "text/javascript; charset=utf-8",
     "instructions.js": "text/javascript; charset=utf-8",
     "survey.js": "text/javascript; charset=utf-8",
-    "dashboard.js": "text/javascript; charset=utf-8",
     "live.js": "text/javascript; charset=utf-8",
 }
 STATIC_PREFIX = "/static/web"
+
+#: A row id in a page's path: a larger number names no row and is refused with 422, not looked up.
+RowId = Annotated[int, Path(ge=1, le=MAX_ROW_ID)]
+
+
+async def read_form(request: Request, *, max_bytes: int, max_fields: int) -> dict[str, str]:
+    """A posted form's fields (the last value of a repeated one); {} for a body over ``max_bytes``.
+
+    Raises:
+        HTTPException: 400 when the form has more than ``max_fields`` fields.
+    """
+    body = await request.body()
+    if len(body) > max_bytes:
+        return {}
+    try:
+        parsed = parse_qs(body.decode("utf-8", errors="replace"), keep_blank_values=True, max_num_fields=max_fields)
+    except ValueError:
+        raise HTTPException(status_code=400, detail=f"the form has more than {max_fields} fields") from None
+    return {key: values[-1] for key, values in parsed.items()}
 
 #: Participant and dashboard pages: no third-party anything; the scene iframe is same-origin.
 PAGE_CSP = (
