@@ -31,8 +31,8 @@ PASSWORD = "correct horse battery"
 
 def _client(url: str, tmp_path: Path):
     upgrade(url)
-    settings = Settings(database_url=url, public_base_url="https://study.example.org",
-                        checkpoint_dir=tmp_path / "checkpoints", data_dir=tmp_path)
+    # The default checkpoint directory: the shipped maps (the demo protocol names one).
+    settings = Settings(database_url=url, public_base_url="https://study.example.org", data_dir=tmp_path)
     app = create_app(settings)
     with make_session_factory(app.state.engine)() as db:
         for role in ("admin", "experimenter", "analyst"):
@@ -136,6 +136,50 @@ def test_the_login_throttle_window_and_success():
     throttle.check("erin", "10.0.0.1")
 
 
+def test_the_login_throttle_table_is_bounded():
+    from server.services.accounts import LoginThrottle
+    from server.services.errors import TooManyAttemptsError
+
+    now = [0.0]
+    throttle = LoginThrottle(max_failures=2, window_s=60.0, clock=lambda: now[0], max_keys=100)
+    for i in range(1000):
+        throttle.check(f"name{i}", "10.0.0.9")  # checking records nothing
+    assert len(throttle._failures) == 0
+    throttle.failed("erin", "10.0.0.1")
+    throttle.failed("erin", "10.0.0.1")
+    for i in range(1000):
+        now[0] = 1.0 + i * 0.001
+        throttle.failed(f"name{i}", f"10.1.{i // 250}.{i % 250}")
+    assert len(throttle._failures) <= 100
+    # The newest records are kept; the flood pushed out the oldest.
+    throttle.failed("name999", "10.1.3.249")
+    with pytest.raises(TooManyAttemptsError):
+        throttle.check("name999", "10.1.3.249")
+    throttle.check("erin", "10.0.0.1")
+
+
+def test_serve_trusts_x_forwarded_for_only_from_configured_proxies(tmp_path):
+    """From loopback, a rotated X-Forwarded-For once earned a fresh address for every guess."""
+    import httpx
+
+    from server.commands.serve import uvicorn_config
+    from tests.e2e.support import ServerThread, build_app, free_port, make_settings
+
+    for trusted, paused in (("", True), ("127.0.0.1", False)):
+        settings = make_settings(tmp_path / (trusted or "none"), port=free_port(), forwarded_allow_ips=trusted)
+        app = build_app(settings)
+        with app.state.session_factory() as db:
+            accounts.create_user(db, username="erin", role="experimenter", password=PASSWORD, actor="test")
+        with ServerThread(app, settings.port, config=uvicorn_config(app, settings)) as server:
+            codes = [
+                httpx.post(f"{server.url}/api/auth/login", json={"username": "erin", "password": "wrong password"},
+                           headers={"X-Forwarded-For": f"203.0.113.{i}"}, timeout=30).status_code
+                for i in range(7)
+            ]
+        assert (429 in codes) is paused, (trusted, codes)
+        assert codes[:5] == [401] * 5
+
+
 def test_dashboard_cookie_login(api):
     response = api.post("/api/auth/login", json={"username": "experimenter", "password": PASSWORD})
     cookie = response.headers["set-cookie"].lower()
@@ -176,18 +220,18 @@ def test_study_lifecycle(api_any):
     rows = links.json()
     assert [r["participant"] for r in rows] == ["P0001", "P0002", "P0003", "P0004"]
     assert all(r["link"].startswith("https://study.example.org/p/") and r["cohort"] == "main" for r in rows)
-    assert sorted(r["sequence"] for r in rows) == [0, 0, 1, 1]
+    assert sorted(r["sequence"] for r in rows) == [0, 1, 2, 3]  # the Williams square of three has six rows
     assert all(len(token_of(r["link"])) >= 32 for r in rows)  # 192 bits, URL-safe base64
 
     detail = api.get(f"/api/studies/{study['id']}", headers=headers).json()
-    assert detail["cohorts"] == [{"name": "main", "site": None, "target_n": None, "allocated": 4, "completed": 0, "sequences": 2}]
+    assert detail["cohorts"] == [{"name": "main", "site": None, "target_n": None, "allocated": 4, "completed": 0, "sequences": 6}]
     listing = api.get("/api/studies/demo/participants", headers=headers).json()
     assert [(p["participant"], p["status"], p["steps_done"], p["next_step"]) for p in listing][0] == ("P0001", "enrolled", 0, "consent")
     assert "link" not in listing[0] and "token" not in json.dumps(listing)
 
     key = api.get("/api/studies/demo/blinding", headers=headers).json()
     assert {(k["label"], k["map"]) for k in key if k["block"] == "pick_place"} == {
-        ("Interface A", "cartesian_ms"), ("Interface B", "joint_ms")
+        ("Interface A", "cartesian_ms"), ("Interface B", "joint_ms"), ("Interface C", "scl")
     }
 
     paused = api.patch("/api/studies/demo", json={"enrolment": "paused"}, headers=headers)
@@ -211,7 +255,7 @@ def test_new_protocol_version_keeps_enrolled_plans(api):
     assert version.status_code == 200 and version.json()["version"] == 2
     api.post("/api/studies/demo/participants", json={"n": 1}, headers=headers)
     listing = api.get("/api/studies/demo/participants", headers=headers).json()
-    assert [p["steps_total"] for p in listing] == [9, 11]
+    assert [p["steps_total"] for p in listing] == [12, 15]
 
 
 def test_invalid_protocol_is_refused_with_its_problems(api):
@@ -235,9 +279,9 @@ def test_participant_pages_are_blind_and_isolated(api):
     assert body["next_step"] == "consent" and body["completion_url"] is None
     assert "This is a demonstration" in body["consent"]
     text = json.dumps(body)
-    for secret in ("cartesian_ms", "joint_ms", "checkpoint", "mode_set", first["participant"]):
+    for secret in ("cartesian_ms", "joint_ms", "scl_pick_place", "checkpoint", "mode_set", first["participant"]):
         assert secret not in text  # neutral labels only, no condition, no code
-    assert {s["label"] for s in body["steps"] if s["kind"] == "trial"} == {"Practice", "Interface A", "Interface B"}
+    assert {s["label"] for s in body["steps"] if s["kind"] == "trial"} == {"Practice", "Interface A", "Interface B", "Interface C"}
 
     # The token is worthless anywhere else.
     assert api.get("/api/studies", headers={"Authorization": f"Bearer {token}"}).status_code == 401

@@ -130,5 +130,25 @@ def cmd_serve(args: argparse.Namespace) -> int:
     else:
         lines.append("  create an admin account with: teleop-study user create --role admin --username NAME")
     print("\n".join(lines), flush=True)
-    uvicorn.run(create_app(settings), host=settings.host, port=settings.port, log_level=args.log_level)
+    uvicorn.Server(uvicorn_config(create_app(settings), settings, log_level=args.log_level)).run()
     return 0
+
+
+def uvicorn_config(app, settings: Settings, *, log_level: str = "warning"):
+    """The uvicorn configuration ``serve`` runs ``app`` with.
+
+    Client addresses come from ``X-Forwarded-For`` only when the connection comes from one of
+    ``settings.forwarded_allow_ips`` (a reverse proxy that sets the header); by default from no one,
+    so that a client cannot pick its own address (the login pause is kept per address).
+    """
+    import uvicorn
+
+    trusted = settings.forwarded_allow_ips.strip()
+    return uvicorn.Config(
+        app,
+        host=settings.host,
+        port=settings.port,
+        log_level=log_level,
+        proxy_headers=bool(trusted),
+        forwarded_allow_ips=trusted or None,
+    )

@@ -46,6 +46,8 @@ class Settings(BaseSettings):
             each; eight hold 100 Hz on a 2-core machine, see the README's Performance section).
         max_request_bytes: Largest request body any route accepts, in [bytes]; larger ones get 413
             before they are read (a protocol upload is a few kB).
+        forwarded_allow_ips: Addresses of the reverse proxies whose ``X-Forwarded-For`` header names
+            the client (comma-separated, or ``*``); empty (the default) trusts the header from no one.
     """
 
     model_config = SettingsConfigDict(env_prefix="TELEOP_", extra="forbid")
@@ -62,6 +64,7 @@ class Settings(BaseSettings):
     sqlite_busy_timeout_ms: int = Field(default=10_000, ge=0)
     max_live_sessions: int = Field(default=8, ge=1, le=256)
     max_request_bytes: int = Field(default=2 * 1024 * 1024, ge=1024)
+    forwarded_allow_ips: str = ""
 
     @field_validator("public_base_url")
     @classmethod

@@ -12,7 +12,7 @@ import math
 import re
 import threading
 import time
-from collections import defaultdict, deque
+from collections import deque
 from collections.abc import Callable
 from typing import Literal
 
@@ -107,18 +107,32 @@ class LoginThrottle:
         clock: Monotonic clock in [s].
     """
 
-    def __init__(self, max_failures: int = 5, window_s: float = 900.0, clock: Callable[[], float] = time.monotonic):
+    def __init__(
+        self,
+        max_failures: int = 5,
+        window_s: float = 900.0,
+        clock: Callable[[], float] = time.monotonic,
+        max_keys: int = 10_000,
+    ):
         self.max_failures = max_failures
         self.window_s = window_s
+        self.max_keys = max_keys
         self._clock = clock
         self._lock = threading.Lock()
-        self._failures: dict[tuple[str, str], deque[float]] = defaultdict(deque)
+        self._failures: dict[tuple[str, str], deque[float]] = {}
 
     def _recent(self, key: tuple[str, str], now: float) -> deque[float]:
-        failures = self._failures[key]
+        failures = self._failures.get(key, deque())
         while failures and now - failures[0] >= self.window_s:
             failures.popleft()
         return failures
+
+    def _make_room(self, now: float) -> None:
+        """Keep at most ``max_keys`` records: drop the expired ones, then the longest quiet ones."""
+        for key in [k for k, failures in self._failures.items() if not self._recent(k, now)]:
+            del self._failures[key]
+        while len(self._failures) >= self.max_keys:
+            del self._failures[min(self._failures, key=lambda k: self._failures[k][-1])]
 
     def check(self, username: str, client: str) -> None:
         """Raise :class:`TooManyAttemptsError` while logins for this key are paused."""
@@ -134,7 +148,12 @@ class LoginThrottle:
     def failed(self, username: str, client: str) -> None:
         key, now = (username.lower(), client), self._clock()
         with self._lock:
-            self._recent(key, now).append(now)
+            failures = self._recent(key, now)
+            if key not in self._failures:
+                if len(self._failures) >= self.max_keys:
+                    self._make_room(now)
+                self._failures[key] = failures
+            failures.append(now)
 
     def succeeded(self, username: str, client: str) -> None:
         with self._lock:

@@ -90,13 +90,13 @@ def create_study(app: FastAPI, protocol_path: Path, n: int, base_url: str) -> li
 class ServerThread:
     """uvicorn serving ``app`` on 127.0.0.1:``port`` in a daemon thread."""
 
-    def __init__(self, app: FastAPI, port: int) -> None:
+    def __init__(self, app: FastAPI, port: int, config=None) -> None:
         import uvicorn
 
         self.app = app
         self.port = port
         self.url = f"http://127.0.0.1:{port}"
-        config = uvicorn.Config(app, host="127.0.0.1", port=port, log_level="warning", lifespan="on")
+        config = config or uvicorn.Config(app, host="127.0.0.1", port=port, log_level="warning", lifespan="on")
         self.server = uvicorn.Server(config)
         self.thread = threading.Thread(target=self.server.run, name="uvicorn-test", daemon=True)
 
