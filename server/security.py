@@ -4,6 +4,7 @@
   The stored string carries its parameters (``scrypt$<log2 n>$<r>$<p>$<salt>$<hash>``), so the cost
   can be raised later without invalidating existing accounts. The default n = 2^15, r = 8 (32 MiB,
   about 0.15 s on this project's 2-core test machine).
+* :func:`same_origin` decides whether a browser request's ``Origin`` names this server.
 * Login and participant tokens are ``secrets.token_urlsafe``: 256 bits for logins, 192 bits for
   participant links (the brief asks for at least 128). Only their SHA-256 is stored, so a database
   dump does not reveal a working link; a plain hash suffices because the tokens are random.
@@ -92,3 +93,12 @@ def new_password() -> str:
 def token_digest(token: str) -> str:
     """What the database stores of a token: its SHA-256 in hex."""
     return hashlib.sha256(token.encode("utf-8")).hexdigest()
+
+
+def same_origin(origin: str, host: str, public_base_url: str | None) -> bool:
+    """Whether the ``Origin`` header ``origin`` names this server: its own ``Host`` (http or https)
+    or the public base URL it is reached through."""
+    allowed = {f"http://{host}", f"https://{host}"}
+    if public_base_url:
+        allowed.add(public_base_url.rstrip("/"))
+    return origin.rstrip("/") in allowed

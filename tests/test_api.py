@@ -188,8 +188,24 @@ def test_dashboard_cookie_login(api):
     api.cookies.clear()
     sent = {"Cookie": f"teleop_session={response.json()['access_token']}"}
     assert api.get("/api/auth/me", headers=sent).json()["username"] == "experimenter"  # the cookie alone
+    # A change the cookie authorises must come from this server's pages, as the forms' do.
+    evil = {**sent, "Origin": "https://evil.example"}
+    refused = api.post("/api/users", json={"username": "x", "role": "analyst", "password": PASSWORD}, headers=evil)
+    assert refused.status_code == 403 and refused.json()["detail"] == "cross-origin requests are refused"
+    assert api.post("/api/auth/logout", headers=evil).status_code == 403
+    assert api.get("/api/auth/me", headers=evil).status_code == 200  # reading changes nothing
+    own = {**sent, "Origin": "https://study.example.org"}
+    passed = api.post("/api/users", json={"username": "x", "role": "analyst", "password": PASSWORD}, headers=own)
+    assert passed.json()["detail"].startswith("role 'experimenter' may not do this")  # past the origin check
     assert api.post("/api/auth/logout", headers=sent).status_code == 204
     assert api.get("/api/auth/me", headers=sent).status_code == 401
+
+
+def test_login_cookies_are_secure_outside_development():
+    assert not Settings(public_base_url="http://127.0.0.1:8000").cookie_secure
+    assert Settings(public_base_url="https://study.example.org").cookie_secure
+    assert Settings(environment="production", public_base_url="http://10.0.0.5:8000").cookie_secure
+    assert not Settings(environment="production", secure_cookies=False).cookie_secure
 
 
 def test_roles(api):

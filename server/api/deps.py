@@ -21,6 +21,7 @@ from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 from sqlalchemy.orm import Session
 
 from server.core.config import Settings
+from server.security import same_origin
 from server.services import accounts
 from server.services.enrolment import participant_by_token
 from server.services.errors import AuthenticationError
@@ -61,11 +62,22 @@ def login_token(
 LoginTokenDep = Annotated[str | None, Depends(login_token)]
 
 
-def get_current_user(db: SessionDep, token: LoginTokenDep) -> User:
+#: Methods that change nothing; a cookie-authenticated request with any other needs its Origin.
+SAFE_METHODS = frozenset({"GET", "HEAD", "OPTIONS"})
+
+
+def get_current_user(request: Request, db: SessionDep, token: LoginTokenDep, credentials: BearerDep) -> User:
     if token is None:
         raise HTTPException(
             status.HTTP_401_UNAUTHORIZED, "not authenticated: log in first", headers={"WWW-Authenticate": "Bearer"}
         )
+    if credentials is None and request.method not in SAFE_METHODS:
+        # The session cookie rides along on any request the browser makes; a change it authorises
+        # must come from this server's own pages (as the dashboard's forms are checked).
+        origin = request.headers.get("origin")
+        settings: Settings = request.app.state.settings
+        if origin is not None and not same_origin(origin, request.headers.get("host", ""), settings.public_base_url):
+            raise HTTPException(status.HTTP_403_FORBIDDEN, "cross-origin requests are refused")
     try:
         return accounts.user_for_token(db, token)
     except AuthenticationError as exc:

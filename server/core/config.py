@@ -46,6 +46,8 @@ class Settings(BaseSettings):
             each; eight hold 100 Hz on a 2-core machine, see the README's Performance section).
         max_request_bytes: Largest request body any route accepts, in [bytes]; larger ones get 413
             before they are read (a protocol upload is a few kB).
+        secure_cookies: Whether login cookies carry the Secure flag (sent over https only); None
+            (the default) means on in production and whenever the public base URL is https.
         forwarded_allow_ips: Addresses of the reverse proxies whose ``X-Forwarded-For`` header names
             the client (comma-separated, or ``*``); empty (the default) trusts the header from no one.
     """
@@ -65,6 +67,7 @@ class Settings(BaseSettings):
     max_live_sessions: int = Field(default=8, ge=1, le=256)
     max_request_bytes: int = Field(default=2 * 1024 * 1024, ge=1024)
     forwarded_allow_ips: str = ""
+    secure_cookies: bool | None = None
 
     @field_validator("public_base_url")
     @classmethod
@@ -81,6 +84,13 @@ class Settings(BaseSettings):
         if self.database_url:
             return self.database_url
         return f"sqlite:///{(self.data_dir / DEFAULT_DB_FILE).as_posix()}"
+
+    @property
+    def cookie_secure(self) -> bool:
+        """Whether login cookies get the Secure flag (see :attr:`secure_cookies`)."""
+        if self.secure_cookies is not None:
+            return self.secure_cookies
+        return self.environment == "production" or self.base_url.startswith("https://")
 
     @property
     def base_url(self) -> str:

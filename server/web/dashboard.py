@@ -133,7 +133,7 @@ async def login(request: Request) -> Response:
     response = RedirectResponse("/dashboard", status_code=303)
     response.set_cookie(
         COOKIE, token, httponly=True, samesite="strict", path="/",
-        secure=runtime.settings.base_url.startswith("https://"),
+        secure=runtime.settings.cookie_secure,
         max_age=int(runtime.settings.auth_token_ttl_s),
     )
     return response

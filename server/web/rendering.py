@@ -17,6 +17,7 @@ from fastapi import HTTPException, Path, Request, Response
 from fastapi.responses import HTMLResponse
 from markupsafe import Markup, escape
 
+from server.security import same_origin
 from server.storage.models import MAX_ROW_ID
 
 STATIC_FILES = {
@@ -142,8 +143,4 @@ def origin_allowed(request: Request, public_base_url: str | None) -> bool:
     is_websocket = request.scope.get("type") == "websocket"
     if origin is None:
         return not is_websocket
-    host = request.headers.get("host", "")
-    allowed = {f"http://{host}", f"https://{host}"}
-    if public_base_url:
-        allowed.add(public_base_url.rstrip("/"))
-    return origin.rstrip("/") in allowed
+    return same_origin(origin, request.headers.get("host", ""), public_base_url)

@@ -33,7 +33,7 @@ def login(
     token, row = accounts.issue_token(db, user, ttl_s=settings.auth_token_ttl_s)
     response.set_cookie(
         SESSION_COOKIE, token, max_age=int(settings.auth_token_ttl_s), httponly=True, samesite="strict",
-        secure=settings.base_url.startswith("https://"), path="/",
+        secure=settings.cookie_secure, path="/",
     )
     return TokenPublic(access_token=token, expires_at=row.expires_at, role=user.role)
 
