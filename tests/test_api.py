@@ -201,6 +201,34 @@ def test_dashboard_cookie_login(api):
     assert api.get("/api/auth/me", headers=sent).status_code == 401
 
 
+def test_participant_tokens_are_redacted_from_the_access_log(tmp_path):
+    import logging
+
+    from server.commands.serve import uvicorn_config
+    from tests.e2e.support import build_app, make_settings
+
+    settings = make_settings(tmp_path)
+    uvicorn_config(build_app(settings), settings, log_level="info")
+    lines: list[str] = []
+    handler = logging.Handler()
+    handler.emit = lambda record: lines.append(record.getMessage())
+    access = logging.getLogger("uvicorn.access")
+    access.addHandler(handler)
+    token = "A" * 32
+    try:
+        access.info('%s - "%s %s HTTP/%s" %d', "127.0.0.1:5555", "GET", f"/p/{token}/consent?x=1", "1.1", 200)
+    finally:
+        access.removeHandler(handler)
+    assert lines == ['127.0.0.1:5555 - "GET /p/<token>/consent?x=1 HTTP/1.1" 200']
+
+
+def test_validation_errors_do_not_echo_the_input(api):
+    secret = "my very long secret password " * 4
+    response = api.post("/api/auth/login", json={"password": secret})
+    assert response.status_code == 422
+    assert secret.strip() not in response.text and "username" in response.text
+
+
 def test_login_cookies_are_secure_outside_development():
     assert not Settings(public_base_url="http://127.0.0.1:8000").cookie_secure
     assert Settings(public_base_url="https://study.example.org").cookie_secure

@@ -11,6 +11,8 @@ from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 
 from fastapi import FastAPI, Request
+from fastapi.encoders import jsonable_encoder
+from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 from sqlalchemy import Engine
 
@@ -89,6 +91,12 @@ def create_app(settings: Settings | None = None, *, engine: Engine | None = None
     app.state.login_throttle = accounts.LoginThrottle()
     # Outside every route: no body larger than the cap is read, whatever the route or login.
     app.add_middleware(BodyLimit, max_bytes=settings.max_request_bytes)
+
+    @app.exception_handler(RequestValidationError)
+    async def _invalid_request(_request: Request, exc: RequestValidationError) -> JSONResponse:
+        # FastAPI's own answer echoes each offending value ("input"), a password included.
+        problems = [{k: v for k, v in error.items() if k not in ("input", "ctx", "url")} for error in exc.errors()]
+        return JSONResponse(status_code=422, content={"detail": jsonable_encoder(problems)})
 
     @app.exception_handler(TeleopStudyError)
     async def _known_error(_request: Request, exc: TeleopStudyError) -> JSONResponse:

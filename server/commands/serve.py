@@ -9,6 +9,8 @@ fresh one-time password for the ``admin`` account.
 from __future__ import annotations
 
 import argparse
+import logging
+import re
 import sys
 from dataclasses import dataclass
 
@@ -144,7 +146,7 @@ def uvicorn_config(app, settings: Settings, *, log_level: str = "warning"):
     import uvicorn
 
     trusted = settings.forwarded_allow_ips.strip()
-    return uvicorn.Config(
+    config = uvicorn.Config(
         app,
         host=settings.host,
         port=settings.port,
@@ -152,3 +154,25 @@ def uvicorn_config(app, settings: Settings, *, log_level: str = "warning"):
         proxy_headers=bool(trusted),
         forwarded_allow_ips=trusted or None,
     )
+    # After the Config, which sets uvicorn's loggers up.
+    access = logging.getLogger("uvicorn.access")
+    if not any(isinstance(f, RedactTokens) for f in access.filters):
+        access.addFilter(RedactTokens())
+    return config
+
+
+#: A participant's link token in a path (``/p/<token>...``).
+_TOKEN_IN_PATH = re.compile(r"(/p/)[A-Za-z0-9_-]{16,}")
+
+
+class RedactTokens(logging.Filter):
+    """Replaces participant link tokens in the access log's request lines with ``<token>``: a
+    token is the participant's whole credential."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        if isinstance(record.args, tuple):
+            record.args = tuple(
+                _TOKEN_IN_PATH.sub(r"\1<token>", arg) if isinstance(arg, str) else arg for arg in record.args
+            )
+        record.msg = _TOKEN_IN_PATH.sub(r"\1<token>", str(record.msg))
+        return True
