@@ -107,7 +107,7 @@ def test_screens_a_trained_dpc_map_against_cartesian_ms(tmp_path, capsys):
     report = json.loads(capsys.readouterr().out)
     assert report["map"] == "dpc" and report["baseline"] == "cartesian_ms"
     assert report["map_result"]["trials"] == 3
-    assert report["map_result"]["success_rate"] >= 1 / 3, report["map_result"]
+    assert round(report["map_result"]["success_rate"] * 3) >= 1, report["map_result"]  # the rate is rounded
     assert report["baseline_result"]["success_rate"] == 1.0
 
 
