@@ -19,7 +19,7 @@ UPGRADE ?=
 # Any other `uv pip compile` flag, e.g. LOCK_ARGS=--upgrade to move every pin.
 LOCK_ARGS ?=
 
-.PHONY: setup lock serve test bench clean
+.PHONY: setup lock serve test bench checkpoints clean
 
 setup: $(STAMP)
 
@@ -53,6 +53,11 @@ serve: setup
 
 test: setup
 	$(BIN)/python -m pytest -q
+
+# Rebuilds every shipped action-map checkpoint from models/checkpoints/recipes.yaml, from scratch
+# (demonstrations, training, verify, screen), and its manifest; see models/checkpoints/README.md.
+checkpoints: setup
+	$(BIN)/teleop-study train-recipes --jobs 2
 
 bench: setup
 	$(BIN)/teleop-study bench --task pick_place --robot panda --seconds 10 --json

@@ -128,8 +128,46 @@ def _run_verify(args: argparse.Namespace) -> int:
     return 1 if report.failed else 0
 
 
+RECIPES_EPILOG = """\
+Follows models/checkpoints/recipes.yaml: records each demonstration set with the scripted expert,
+trains each map (best seed by validation loss), verifies it on the held-out episodes, screens it
+with simulated participants against cartesian_ms, and writes the checkpoints, states/ (the states
+verify checked), manifest.json and README.md into OUT. Seeded throughout, one thread per job: a
+rebuild gives the same weights (weights_sha256 in the manifest).
+
+examples:
+  teleop-study train-recipes                          # rebuild the shipped set in place
+  teleop-study train-recipes --only pca_shelf.pt --out /tmp/check
+"""
+
+
+def _run_train_recipes(args: argparse.Namespace) -> int:
+    from models.recipes import RECIPES_FILE, build
+
+    recipes = args.recipes or RECIPES_FILE
+    manifest = build(
+        recipes,
+        args.out,
+        jobs=args.jobs,
+        only=args.only,
+        screen=not args.no_screen,
+        progress=not args.json and sys.stderr.isatty(),
+        work_dir=args.work,
+    )
+    if args.json:
+        print(json.dumps(manifest, indent=2))
+        return 0
+    failed = [e["file"] for e in manifest["checkpoints"] if not e["verify_passed"]]
+    out = args.out or Path(recipes).parent
+    print(f"built {len(manifest['checkpoints'])} checkpoints in {manifest['build']['wall_seconds'] / 60:.1f} min; "
+          f"manifest: {Path(out) / 'manifest.json'}, table: {Path(out) / 'README.md'}")
+    if failed:
+        print(f"verify FAILED for: {', '.join(failed)}")
+    return 1 if failed else 0
+
+
 def register(subparsers: argparse._SubParsersAction) -> None:
-    """Add ``train`` and ``verify`` to the ``teleop-study`` command."""
+    """Add ``train``, ``train-recipes`` and ``verify`` to the ``teleop-study`` command."""
     from models.training import DEFAULT_SEEDS, DEFAULT_VAL_FRACTION
 
     train = subparsers.add_parser(
@@ -151,6 +189,24 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     train.add_argument("--set", action="append", metavar="FIELD=VALUE", help="override a config field (JSON value); repeatable")
     train.add_argument("--json", action="store_true", help="print a JSON summary instead of text (no progress bar)")
     train.set_defaults(func=_run_train)
+
+    recipes = subparsers.add_parser(
+        "train-recipes",
+        help="rebuild the shipped checkpoints from their recipes (make checkpoints)",
+        description="Rebuild action-map checkpoints from a recipe file, from scratch, and write their manifest.",
+        epilog=RECIPES_EPILOG,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    recipes.add_argument("--recipes", type=Path, default=None, metavar="FILE",
+                         help="recipe file (default: models/checkpoints/recipes.yaml of the package)")
+    recipes.add_argument("--out", type=Path, default=None, metavar="DIR", help="output folder (default: the recipe file's)")
+    recipes.add_argument("--jobs", type=int, default=2, metavar="N", help="worker processes, one core each (default 2)")
+    recipes.add_argument("--only", nargs="+", default=None, metavar="FILE", help="rebuild just these checkpoints")
+    recipes.add_argument("--work", type=Path, default=None, metavar="DIR",
+                         help="keep the recorded demonstrations here (default: a temporary folder)")
+    recipes.add_argument("--no-screen", action="store_true", help="skip the simulated-participant screen")
+    recipes.add_argument("--json", action="store_true", help="print the manifest as JSON")
+    recipes.set_defaults(func=_run_train_recipes)
 
     verify = subparsers.add_parser(
         "verify",

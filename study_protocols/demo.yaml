@@ -1,12 +1,15 @@
 # A small, quick study that `make serve` / `teleop-study serve` creates on first start.
-# Two engineered maps (no trained weights needed) on the pick-and-place task, in a balanced order,
-# after one practice trial on a held-out task. About ten minutes per participant.
+# Two engineered maps and one learned map on the pick-and-place task, in a balanced order (the
+# Williams square of three: six sequences), after one practice trial on a held-out task. The
+# learned map is SCL trained on scripted pick-and-place demonstrations; it ships with the package
+# (models/checkpoints/scl_pick_place.pt, see models/checkpoints/README.md), so a newcomer drives a
+# learned map within a minute of cloning. About twelve minutes per participant.
 schema_version: 1
 name: demo
 title: Robot teleoperation demo
 description: >
-  Practice on the block task, then pick and place with Cartesian and joint-space mode switching,
-  one short trial each, with short surveys after each interface.
+  Practice on the block task, then pick and place with Cartesian and joint-space mode switching
+  and a learned map (SCL), one short trial each, with short surveys after each interface.
 reference: Demonstration protocol (not a thesis study).
 robot: panda
 seed: 20240601
@@ -18,9 +21,9 @@ consent: |
   By continuing you confirm that you are taking part voluntarily.
 instructions: |
   Use the left stick (or W/A/S/D) to move the robot and the trigger (or space) to close and open
-  the gripper. The mode button (or M) switches which directions the stick moves, and the reset
-  button (or R) puts the scene back to its start. Each trial ends when you complete the task, when
-  the time runs out, or when you press the start/end button.
+  the gripper. The mode button (or M) switches which directions the stick moves (some interfaces
+  have only one mode), and the reset button (or R) puts the scene back to its start. Each trial
+  ends when you complete the task, when the time runs out, or when you press the start/end button.
 allow_reset: true
 
 practice:
@@ -44,6 +47,8 @@ blocks:
         n_modes: 3
       - map: joint_ms
         n_modes: 4
+      - map: scl
+        checkpoint: scl_pick_place.pt
     training: {trials: 0}
     test: {trials: 1, time_limit_s: 60}
     surveys:

@@ -12,7 +12,10 @@
 # - After each map: the NASA-TLX (one score per map: raw) and the 5-item Likert scale (keywords
 #   intuitive, precise, smoothness, undo, control).
 # - Models: three linear layers with tanh; NOAH 32 subnetwork / 48 hypernetwork units, SCL and AE
-#   256; Adam 1e-3, batch 256, 500 epochs for the user study (the maps' training configs).
+#   256. "trained with the same hyper-parameters": the shipped checkpoints share one schedule (the
+#   `odd_maps` schedule of models/checkpoints/recipes.yaml): Adam 1e-3, batch 256, the same number
+#   of epochs and the best of the same seeds for all three. The thesis's 500-1000 epochs are cut to
+#   fit a 2-core machine; models/checkpoints/README.md gives the epochs, losses and checks.
 schema_version: 1
 name: odd_maps_pick_pour_place
 title: Pick, pour and place with a robot arm

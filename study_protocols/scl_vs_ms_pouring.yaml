@@ -9,6 +9,8 @@
 # - The thesis does not state how the map order was set; a Williams design (for three maps: all six
 #   orders, each carry-over balanced) is used.
 # - Analysis in the thesis: Kruskal-Wallis, then Dunn's test.
+# - SCL and CAE run on the checkpoints that ship with the package (models/checkpoints/; its
+#   README.md says how each was trained, `make checkpoints` rebuilds them).
 schema_version: 1
 name: scl_vs_ms_pouring
 title: Pouring with a robot arm

@@ -8,8 +8,9 @@
 # - "randomizing the order of models each participant used for each task", single-blind: each
 #   task's map order is drawn independently from all 3! orders (every order used equally often).
 # - PCA is uncentred with one mode (two components); SCL and CAE have two hidden layers of 256 tanh
-#   units (the maps' own defaults carry the architecture). Checkpoints resolve under
-#   models/checkpoints/ (TELEOP_CHECKPOINT_DIR); `teleop-study train` writes them.
+#   units (the maps' own defaults carry the architecture). The checkpoints ship with the package
+#   (models/checkpoints/, overridden by TELEOP_CHECKPOINT_DIR); models/checkpoints/recipes.yaml
+#   says how each was trained and `make checkpoints` rebuilds them.
 # - §4.1.1 reports success rates only: no questionnaires are scheduled.
 # - The thesis does not mention resets for this study; the platform default (allowed) is kept.
 schema_version: 1

@@ -60,9 +60,9 @@ def test_export_writes_every_file(exported):
         "surveys.csv", "ticks.parquet", "trials.csv",
     ])
     manifest = json.loads((out / "manifest.json").read_text())
-    assert (manifest["participants"], manifest["withdrawn_excluded"], manifest["trials"]) == (4, 1, 9)
-    assert manifest["survey_items"] == 3 * 2 * (4 + 6)
-    assert manifest["ticks"] == 9 * 200
+    assert (manifest["participants"], manifest["withdrawn_excluded"], manifest["trials"]) == (4, 1, 12)
+    assert manifest["survey_items"] == 3 * 3 * (4 + 6)
+    assert manifest["ticks"] == 12 * 200
     assert set(manifest["files"]) == set(names) - {"manifest.json"}
 
 
@@ -79,18 +79,19 @@ def test_trials_csv_columns_and_values(exported):
         "joystick_smoothness", "robot_smoothness",
     ]
     assert header[18:22] == ["joystick_sparc", "joystick_ldlj", "robot_sparc", "robot_ldlj"]
-    assert len(rows) == 9
+    assert len(rows) == 12
     assert {r["participant"] for r in rows} == {"P0001", "P0002", "P0003"}
     first = [r for r in rows if r["participant"] == "P0001"]
     assert [(r["task"], r["condition"], r["trial"], r["practice"]) for r in first][0] == ("practice_blocks", "cartesian_ms", "1", "True")
-    assert {r["condition"] for r in first[1:]} == {"cartesian_ms", "joint_ms"}
+    assert {r["condition"] for r in first[1:]} == {"cartesian_ms", "joint_ms", "scl"}
     assert all(r["practice"] == "False" and r["task"] == "pick_place" for r in first[1:])
     for row in rows:
         assert (row["study"], row["cohort"], row["success"], row["outcome"]) == ("demo", "main", "True", "complete")
         assert (row["resets_voluntary"], row["resets_involuntary"], row["mode_switches"]) == ("1", "1", "1")
         assert float(row["duration_s"]) == 2.0
-        # 100 ticks in mode 0, then 50 in mode 1 and 50 in mode 2, at 100 Hz.
-        assert [round(float(row[f"mode_{k}_time_s"]), 6) for k in (1, 2, 3)] == [1.0, 0.5, 0.5]
+        # 100 ticks in mode 0, then 50 in mode 1 and 50 in mode 2, at 100 Hz; SCL has one mode only.
+        expected = [2.0, 0.0, 0.0] if row["condition"] == "scl" else [1.0, 0.5, 0.5]
+        assert [round(float(row[f"mode_{k}_time_s"]), 6) for k in (1, 2, 3)] == expected
         for column in ("joystick_smoothness", "robot_smoothness", "joystick_ldlj", "robot_ldlj"):
             value = float(row[column])
             assert math.isfinite(value) and value < 0
@@ -117,10 +118,10 @@ def test_surveys_csv(exported):
     rows = read_csv(exported["out"] / "surveys.csv")
     assert tuple(rows[0]) == (*SURVEY_COLUMNS, "simulated")
     assert {row["simulated"] for row in rows} == {"False"}
-    assert len(rows) == 60
+    assert len(rows) == 90
     assert {r["instrument"] for r in rows} == {"competence", "nasa_tlx"}
     p1 = [r for r in rows if r["participant"] == "P0001"]
-    assert {r["condition"] for r in p1} == {"cartesian_ms", "joint_ms"}
+    assert {r["condition"] for r in p1} == {"cartesian_ms", "joint_ms", "scl"}
     tlx = [r["item"] for r in p1 if r["instrument"] == "nasa_tlx"][:6]
     assert tlx == ["mental", "physical", "temporal", "performance", "effort", "frustration"]
     assert all(r["task"] == "pick_place" for r in rows)
@@ -132,7 +133,7 @@ def test_ticks_parquet(exported):
     for column in ("t", "axis_0", "axis_1", "gripper_cmd", "button_mode", "mode", "q_0", "q_6", "qdot_0", "qdot_cmd_6",
                    "ee_x", "ee_qw", "gripper_pos"):
         assert column in ticks.columns
-    assert len(ticks) == 1800 and ticks["mode"].dtype == "int64"
+    assert len(ticks) == 2400 and ticks["mode"].dtype == "int64"
     assert sorted(ticks["participant"].unique()) == ["P0001", "P0002", "P0003"]
     per_trial = ticks.groupby(["participant", "task", "condition", "trial"]).size()
     assert set(per_trial) == {200}
@@ -157,7 +158,7 @@ def test_conditions_csv_is_the_blinding_key(exported):
     rows = read_csv(exported["out"] / "conditions.csv")
     assert {(r["block"], r["label"], r["condition"]) for r in rows} == {
         ("practice", "Practice", "cartesian_ms"), ("pick_place", "Interface A", "cartesian_ms"),
-        ("pick_place", "Interface B", "joint_ms"),
+        ("pick_place", "Interface B", "joint_ms"), ("pick_place", "Interface C", "scl"),
     }
 
 

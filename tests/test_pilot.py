@@ -27,27 +27,27 @@ def test_three_participant_pilot_of_the_demo_to_analysis(tmp_path, capsys):
     assert main(["pilot", str(DEMO), "--participants", "3", "--seed", "5", "--db", db, "--json"]) == 0
     summary = json.loads(capsys.readouterr().out)
     assert summary["participants"] == 3 and isinstance(summary["study_id"], int)
-    assert set(summary["success_by_condition"]) == {"cartesian_ms", "joint_ms"}
+    assert set(summary["success_by_condition"]) == {"cartesian_ms", "joint_ms", "scl"}
     assert summary["success_by_condition"]["cartesian_ms"] > 0
 
     out = tmp_path / "export"
     assert main(["export", "demo-pilot-5", "--db", db, "--out", str(out)]) == 0
     trials = read_csv(out / "trials.csv")
     # Each participant: one practice trial and one test trial per condition, all stored.
-    assert len(trials) == 9
+    assert len(trials) == 12
     assert {t["participant"] for t in trials} == {"P0001", "P0002", "P0003"}
     assert all(t["simulated"] == "True" for t in trials)
     assert sum(t["practice"] == "True" for t in trials) == 3
-    # The Williams design balances the two orders across participants 1-2.
+    # The Williams design gives participants 1-3 different orders of the three conditions.
     orders = {}
     for t in trials:
         if t["practice"] == "False":
             orders.setdefault(t["participant"], []).append(t["condition"])
-    assert orders["P0001"] != orders["P0002"]
+    assert len({tuple(orders[p]) for p in ("P0001", "P0002", "P0003")}) == 3
     surveys = read_csv(out / "surveys.csv")
     assert surveys and all(s["simulated"] == "True" for s in surveys)
-    # competence (4 items) and raw NASA-TLX (6) after each of 2 conditions, for 3 participants.
-    assert len(surveys) == 3 * 2 * (4 + 6)
+    # competence (4 items) and raw NASA-TLX (6) after each of 3 conditions, for 3 participants.
+    assert len(surveys) == 3 * 3 * (4 + 6)
 
     analysed = tmp_path / "analysis"
     assert main(["analyze", str(out), "--out", str(analysed)]) == 0

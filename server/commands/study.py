@@ -42,7 +42,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     p.add_argument("file", metavar="FILE", help="protocol YAML file")
     p.add_argument("--check-files", action="store_true", help="also require every checkpoint file to exist")
-    p.add_argument("--checkpoint-dir", default=None, help="where relative checkpoints live (default models/checkpoints)")
+    p.add_argument("--checkpoint-dir", default=None, help="where relative checkpoints live (default: the checkpoints shipped in the package, or TELEOP_CHECKPOINT_DIR)")
     p.add_argument("--json", action="store_true", help="print a JSON summary")
     p.set_defaults(func=cmd_protocol_validate)
 
@@ -62,7 +62,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--seed", type=int, default=None, help="counterbalancing seed (default: the protocol's, else random)")
     p.add_argument("--name", default=None, help="study name (default: the protocol's name)")
     p.add_argument("--no-check-files", action="store_true", help="do not require checkpoint files to exist")
-    p.add_argument("--checkpoint-dir", default=None, help="where relative checkpoints live (default models/checkpoints)")
+    p.add_argument("--checkpoint-dir", default=None, help="where relative checkpoints live (default: the checkpoints shipped in the package, or TELEOP_CHECKPOINT_DIR)")
     p.add_argument("--json", action="store_true", help='print {"study_id": ...} as JSON')
     p.set_defaults(func=cmd_study_create)
 

@@ -45,6 +45,7 @@ import numpy as np
 
 from models.base import ActionMap
 from server.control.loop import LoopConfig
+from server.core.config import SHIPPED_CHECKPOINT_DIR
 from server.errors import ConfigError, TeleopStudyError
 from server.live.bench import free_port, load_average, percentiles
 from server.pilot.participant import ParticipantSkill, SimulatedParticipant
@@ -653,7 +654,7 @@ def benchmark(
                     time.sleep(0.2)
             report = run_realtime_pilot(
                 protocol_path, participants=participants, seed=seed, db_url=db_url, server_url=server_url,
-                checkpoint_dir=checkpoint_dir or Path("models/checkpoints"), log=log,
+                checkpoint_dir=checkpoint_dir or SHIPPED_CHECKPOINT_DIR, log=log,
             )
         finally:
             server.send_signal(signal.SIGINT)

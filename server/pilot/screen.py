@@ -39,20 +39,24 @@ def screen_map(
     skill: ParticipantSkill | None = None,
     baseline: str = "cartesian_ms",
     time_limit_s: float | None = None,
+    with_baseline: bool = True,
 ) -> dict:
     """Run ``participants`` simulated participants with ``action_map`` and with ``baseline``.
 
     Participant i uses scene seed ``seed + i`` and the same participant seed for both maps, so the
-    comparison is paired.
+    comparison is paired. ``with_baseline=False`` runs the map alone (``baseline_result`` is None),
+    for a caller that screens several maps of one task against one baseline run.
     """
     from server.control.loop import LoopConfig
 
     robot = action_map.robot
     config = LoopConfig(time_limit_s=time_limit_s)
     results: dict[str, list] = {"map": [], "baseline": []}
-    baseline_map = make_action_map(baseline, robot)
+    candidates = [("map", action_map)]
+    if with_baseline:
+        candidates.append(("baseline", make_action_map(baseline, robot)))
     for i in range(participants):
-        for key, candidate in (("map", action_map), ("baseline", baseline_map)):
+        for key, candidate in candidates:
             loop = ControlLoop(Scene(task, robot), candidate, config=config, seed=seed + i)
             results[key].append(run_simulated_trial(loop, seed=seed + i, skill=skill))
     report = {
@@ -64,6 +68,6 @@ def screen_map(
         "seed": seed,
         "skill": asdict(skill or ParticipantSkill()),
         "map_result": _summarise(results["map"]),
-        "baseline_result": _summarise(results["baseline"]),
+        "baseline_result": _summarise(results["baseline"]) if with_baseline else None,
     }
     return report
