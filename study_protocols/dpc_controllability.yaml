@@ -22,7 +22,9 @@
 #   depending on the task complexity": Barrier 3 min; Shelf and Pour 5 min (their mean completion
 #   times in Tables B.12 and B.18 approach 3 min).
 # - After the three trials of each map: perceived competence, the 10-item Likert scale and the
-#   NASA-TLX (the tables report a single TLX score: raw).
+#   NASA-TLX, weighted (Hart & Staveland, the thesis's reference [47]): every per-participant TLX
+#   of Tables B.11 and B.17 (23.333, 52.667, 64.000, ...) is a multiple of 1/3, which the weighted
+#   score sum(w_i r_i)/15 of 5-step ratings gives and the raw mean of six (multiples of 5/6) does not.
 # - Participants "could reset the task" at any time.
 # - DPC and PCA have three modes ordered by eigenvalue; Cartesian mode switching has
 #   translation-only, rotation-translation and rotation-only modes (`translation_rotation`).
@@ -103,7 +105,7 @@ cohorts:
             n_modes: 1
         training: {trials: 0}
         test: {trials: 3, time_limit_s: 300}
-        surveys: &full_surveys [competence, likert, nasa_tlx_raw]
+        surveys: &full_surveys [competence, likert, nasa_tlx_weighted]
   - name: kinova_dpc_vs_cartesian
     site: kinova
     target_n: 11

@@ -9,8 +9,10 @@
 #   SCL follow in a randomised single-blind order (fixed_first, then all 3! orders equally often).
 # - Each map: two 2-minute training trials, then two 3-minute test trials.
 # - "We included an option to reset the robot to the initial pose at any time during the trial."
-# - After each map: the NASA-TLX (one score per map: raw) and the 5-item Likert scale (keywords
-#   intuitive, precise, smoothness, undo, control).
+# - After each map: the NASA-TLX and the 5-item Likert scale (keywords intuitive, precise,
+#   smoothness, undo, control). The TLX is the weighted one: §4.1.3 names no variant, the
+#   thesis's TLX reference is Hart & Staveland's weighted original, and the per-participant TLX
+#   figures it does report (Tables B.11, B.17) are weighted scores (multiples of 1/3).
 # - Models: three linear layers with tanh; NOAH 32 subnetwork / 48 hypernetwork units, SCL and AE
 #   256. "trained with the same hyper-parameters": the shipped checkpoints share one schedule (the
 #   `odd_maps` schedule of models/checkpoints/recipes.yaml): Adam 1e-3, batch 256, the same number
@@ -54,5 +56,5 @@ blocks:
     training: {trials: 2, time_limit_s: 120}
     test: {trials: 2, time_limit_s: 180}
     surveys:
-      instruments: [nasa_tlx_raw, likert5]
+      instruments: [nasa_tlx_weighted, likert5]
       when: after_condition

@@ -5,7 +5,9 @@
 # - Task: Pouring - pick up the cup of beans, pour into the bowl, put the cup back, within 2 minutes.
 # - "four two-minute practice trials with each of the control systems", then "three test trials".
 # - After each map: the 5-item Likert scale (intuitive, precise, smoothness, undo, control; 1-7) and
-#   the NASA-TLX. The thesis reports one TLX score per map, so the raw TLX is scheduled.
+#   the NASA-TLX, weighted: §4.1.2 cites Hart & Staveland [47], the weighted original with its 15
+#   pairwise comparisons, and reports one score per participant and map, which the weighted score
+#   is too; where §4.2 gives per-participant figures (Tables B.11, B.17) they are weighted ones.
 # - The thesis does not state how the map order was set; a Williams design (for three maps: all six
 #   orders, each carry-over balanced) is used.
 # - Analysis in the thesis: Kruskal-Wallis, then Dunn's test.
@@ -46,5 +48,5 @@ blocks:
     training: {trials: 4, time_limit_s: 120}
     test: {trials: 3, time_limit_s: 120}
     surveys:
-      instruments: [likert5, nasa_tlx_raw]
+      instruments: [likert5, nasa_tlx_weighted]
       when: after_condition

@@ -277,7 +277,16 @@ def test_scl_vs_ms_pouring_follows_section_4_1_2():
     assert sorted(maps) == ["cae", "cartesian_ms", "scl"]
     assert maps["cartesian_ms"].config == {"mode_set": "xy_zyaw_rollpitch"} and maps["cartesian_ms"].n_modes == 3
     assert (block.training.trials, block.training.time_limit_s, block.test.trials, block.test.time_limit_s) == (4, 120, 3, 120)
-    assert block.surveys.instruments == ["likert5", "nasa_tlx_raw"] and block.surveys.when == "after_condition"
+    assert block.surveys.instruments == ["likert5", "nasa_tlx_weighted"] and block.surveys.when == "after_condition"
+
+
+@pytest.mark.parametrize("name", ["scl_vs_ms_pouring", "odd_maps_pick_pour_place", "dpc_controllability"])
+def test_thesis_protocols_ask_the_weighted_tlx(name):
+    """Tables B.11 and B.17 hold multiples of 1/3: weighted scores, not raw means of six ratings."""
+    protocol, text = load_protocol(PROTOCOL_DIR / f"{name}.yaml")
+    asked = {i for d in protocol.designs() for b in d.blocks if b.surveys for i in b.surveys.instruments}
+    assert "nasa_tlx_weighted" in asked and "nasa_tlx_raw" not in asked
+    assert "weighted" in text.split("schema_version")[0]
 
 
 def test_odd_maps_follows_section_4_1_3():
@@ -309,7 +318,7 @@ def test_dpc_controllability_follows_section_4_2():
         assert sorted(c.n_modes for c in barrier.conditions) == [1, 2, 3]
         assert {c.map for c in barrier.conditions} == {"dpc"}
         assert barrier.surveys.instruments == ["competence"]  # B.1: no TLX or Likert for Barrier
-        assert shelf.surveys.instruments == ["competence", "likert", "nasa_tlx_raw"]
+        assert shelf.surveys.instruments == ["competence", "likert", "nasa_tlx_weighted"]
         assert (barrier.test.trials, barrier.test.time_limit_s, shelf.test.trials, shelf.test.time_limit_s) == (3, 180, 3, 300)
         (dpc,) = [c for c in shelf.conditions if c.name == "dpc"]
         assert dpc.n_modes == 3
