@@ -3,7 +3,8 @@
 Output layout (``OUT``)::
 
     summary.csv                     one row per (task, cohort, metric, group)
-    tests.csv                       one row per test
+    tests.csv                       one row per test (per-trial observations; surveys per participant)
+    tests_per_participant.csv       one row per test on per-participant values (analysis.participants)
     report.md                       links everything, lists what was significant
     tables/b3__<task>__<cohort>.md|.tex   summary statistics (Table B.3 shape)
     tables/b4__<task>__<cohort>.md|.tex   trial metrics, mean ± std (Table B.4 shape)
@@ -24,6 +25,7 @@ from analysis.dataset import Export, load_export, observations
 from analysis.errors import AnalysisError
 from analysis.labels import slug
 from analysis.options import AnalysisOptions
+from analysis.participants import compare_participants
 from analysis.report import write_report
 from analysis.stats import compare_conditions, ordered_conditions, significant, summarize
 
@@ -64,7 +66,9 @@ def run_analysis(export_dir: str | Path, out_dir: str | Path, options: AnalysisO
     files: list[Path] = []
     summary.to_csv(out / "summary.csv", index=False)
     tests.to_csv(out / "tests.csv", index=False)
-    files += [out / "summary.csv", out / "tests.csv"]
+    participant_tests = compare_participants(obs, options.settings())
+    participant_tests.to_csv(out / "tests_per_participant.csv", index=False)
+    files += [out / "summary.csv", out / "tests.csv", out / "tests_per_participant.csv"]
 
     sections: list[dict] = []
     for task, cohort in _families(obs):
@@ -97,7 +101,9 @@ def run_analysis(export_dir: str | Path, out_dir: str | Path, options: AnalysisO
         files += [path for _, path in entry["tables"]]
         sections.append(entry)
 
-    report_path = write_report(out, export=export, obs=obs, tests=tests_flagged, sections=sections, options=options)
+    report_path = write_report(
+        out, export=export, obs=obs, tests=tests_flagged, sections=sections, options=options, participant_tests=participant_tests
+    )
     files.append(report_path)
     n_significant = int(tests_flagged["significant"].sum()) if not tests_flagged.empty else 0
     return AnalysisResult(out=out, summary=summary, tests=tests, files=files, n_significant=n_significant)

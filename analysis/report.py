@@ -126,7 +126,38 @@ def _untested_section(tests: pd.DataFrame) -> list[str]:
     return lines + [""]
 
 
-def write_report(out: Path, *, export, obs: pd.DataFrame, tests: pd.DataFrame, sections: list[dict], options) -> Path:
+def _participant_section(tests: pd.DataFrame | None, options) -> list[str]:
+    if tests is None or tests.empty:
+        return []
+    ran = tests[tests["p_value"].notna()]
+    omnibus = ran[ran["test"].isin(["friedman", "kruskal"])].set_index(["task", "cohort", "metric"])["p_value"]
+    lines = [
+        f"## Per-participant tests (p_adjusted < {options.alpha:g})",
+        "",
+        "[tests_per_participant.csv](tests_per_participant.csv): one value per participant and condition "
+        "(the mean of the participant's trials: success rate, mean time, mean counts; survey scores as they are), "
+        "tested paired where every participant has every condition (Wilcoxon signed-rank; Friedman, then "
+        "Conover's post-hoc test) and unpaired otherwise (Mann-Whitney U; Kruskal-Wallis, then Dunn).",
+        "",
+    ]
+    hits = []
+    for row in ran.itertuples():
+        if row.p_adjusted >= options.alpha:
+            continue
+        if row.test in ("conover_friedman", "dunn"):
+            key = (row.task, row.cohort, row.metric)
+            if not (key in omnibus.index and float(omnibus.loc[key]) < options.alpha):
+                continue
+        pair = "all conditions" if row.group_a == "all" else f"{row.group_a} vs {row.group_b}"
+        hits.append(f"- {row.task} / {row.cohort} / {row.metric}: {TEST_LABELS[row.test]} ({row.design}, "
+                    f"{row.participants} participants), {pair}: p_adjusted {_p(row.p_adjusted)}")
+    return lines + (hits or ["None."]) + [""]
+
+
+def write_report(
+    out: Path, *, export, obs: pd.DataFrame, tests: pd.DataFrame, sections: list[dict], options,
+    participant_tests: pd.DataFrame | None = None,
+) -> Path:
     """Write ``out/report.md`` and return its path."""
     lines = [
         "# Analysis report",
@@ -139,6 +170,7 @@ def write_report(out: Path, *, export, obs: pd.DataFrame, tests: pd.DataFrame, s
         "",
     ]
     lines += _significant_section(tests, options)
+    lines += _participant_section(participant_tests, options)
     lines += _data_section(export, obs)
     for entry in sections:
         lines += [f"## Task {entry['task']}, cohort {entry['cohort']}", "", "Conditions: " + ", ".join(f"{c} ({i + 1})" for i, c in enumerate(entry["conditions"])), ""]

@@ -38,7 +38,10 @@ from statsmodels.stats.multitest import multipletests
 
 from analysis.options import ADJUST_LABELS
 
-TestName = Literal["mann_whitney", "brunner_munzel", "mood_median", "welch_t", "kruskal", "dunn"]
+TestName = Literal[
+    "mann_whitney", "brunner_munzel", "mood_median", "welch_t", "kruskal", "dunn",
+    "wilcoxon", "friedman", "conover_friedman",  # the per-participant, within-subject tests
+]
 PAIRWISE_TESTS: tuple[str, ...] = ("mann_whitney", "brunner_munzel", "mood_median", "welch_t")
 #: One-letter marks naming each test in the tables (as the thesis's W, B, M, t superscripts).
 TEST_MARKS: dict[str, str] = {"mann_whitney": "W", "brunner_munzel": "B", "mood_median": "M", "welch_t": "t", "dunn": "D"}
@@ -49,6 +52,9 @@ TEST_LABELS: dict[str, str] = {
     "welch_t": "Welch's t-test",
     "kruskal": "Kruskal-Wallis",
     "dunn": "Dunn's test",
+    "wilcoxon": "Wilcoxon signed-rank",
+    "friedman": "Friedman",
+    "conover_friedman": "Conover's test for Friedman",
 }
 
 TESTS_COLUMNS: tuple[str, ...] = (
