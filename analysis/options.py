@@ -7,6 +7,7 @@ from typing import TYPE_CHECKING, Literal
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from analysis.errors import AnalysisError
+from server.errors import validation_problems
 
 if TYPE_CHECKING:
     from analysis.stats import StatSettings
@@ -83,5 +84,4 @@ def make_options(*, conventions: str = "default", **values: object) -> AnalysisO
     try:
         return AnalysisOptions(conventions=conventions, **chosen)
     except ValidationError as exc:
-        problems = "; ".join(f"{'.'.join(map(str, e['loc']))}: {e['msg']}" for e in exc.errors())
-        raise AnalysisError(f"invalid analysis option(s): {problems}") from None
+        raise AnalysisError(f"invalid analysis option(s): {validation_problems(exc)}") from None

@@ -39,6 +39,7 @@ from analysis.stats import (
     dunn,
     kruskal_wallis,
     mann_whitney,
+    mark_unused_post_hoc,
     ordered_conditions,
 )
 
@@ -113,9 +114,7 @@ def _family_tests(family: pd.DataFrame, settings: StatSettings) -> tuple[str, in
                 table[conditions[0]].to_numpy(), table[conditions[1]].to_numpy(), group_a=conditions[0], group_b=conditions[1])]
         omnibus = friedman(table)
         post_hoc = conover_friedman(table, adjust=settings.adjust) if math.isfinite(omnibus.p_value) else []
-        if math.isfinite(omnibus.p_value) and omnibus.p_value >= settings.alpha:
-            for row in post_hoc:
-                row.note = "Friedman not significant; post-hoc result not used"
+        mark_unused_post_hoc(omnibus, post_hoc, settings.alpha, "Friedman")
         return "within", len(table), [omnibus, *post_hoc]
     groups = {c: table[c].dropna().to_numpy(dtype=float) for c in conditions}
     if len(conditions) == 2:
@@ -123,9 +122,7 @@ def _family_tests(family: pd.DataFrame, settings: StatSettings) -> tuple[str, in
         return "between", int(table.notna().any(axis=1).sum()), rows
     omnibus = kruskal_wallis(groups)
     post_hoc = dunn(groups, adjust=settings.adjust)
-    if math.isfinite(omnibus.p_value) and omnibus.p_value >= settings.alpha:
-        for row in post_hoc:
-            row.note = "; ".join(filter(None, ["Kruskal-Wallis not significant; post-hoc result not used", row.note]))
+    mark_unused_post_hoc(omnibus, post_hoc, settings.alpha, "Kruskal-Wallis")
     return "between", int(table.notna().any(axis=1).sum()), [omnibus, *post_hoc]
 
 

@@ -8,7 +8,7 @@ from pathlib import Path
 import pandas as pd
 
 from analysis.labels import metric_label, metric_sort_key
-from analysis.stats import ADJUST_LABELS, TEST_LABELS, TEST_MARKS
+from analysis.stats import ADJUST_LABELS, TEST_LABELS, TEST_MARKS, significant
 
 
 def _p(value: float) -> str:
@@ -130,7 +130,7 @@ def _participant_section(tests: pd.DataFrame | None, options) -> list[str]:
     if tests is None or tests.empty:
         return []
     ran = tests[tests["p_value"].notna()]
-    omnibus = ran[ran["test"].isin(["friedman", "kruskal"])].set_index(["task", "cohort", "metric"])["p_value"]
+    ran = ran[significant(ran, options.alpha)]
     lines = [
         f"## Per-participant tests (p_adjusted < {options.alpha:g})",
         "",
@@ -142,12 +142,6 @@ def _participant_section(tests: pd.DataFrame | None, options) -> list[str]:
     ]
     hits = []
     for row in ran.itertuples():
-        if row.p_adjusted >= options.alpha:
-            continue
-        if row.test in ("conover_friedman", "dunn"):
-            key = (row.task, row.cohort, row.metric)
-            if not (key in omnibus.index and float(omnibus.loc[key]) < options.alpha):
-                continue
         pair = "all conditions" if row.group_a == "all" else f"{row.group_a} vs {row.group_b}"
         hits.append(f"- {row.task} / {row.cohort} / {row.metric}: {TEST_LABELS[row.test]} ({row.design}, "
                     f"{row.participants} participants), {pair}: p_adjusted {_p(row.p_adjusted)}")

@@ -459,9 +459,7 @@ def compare_groups(groups: Mapping[str, Sequence[float]], settings: StatSettings
         omnibus = kruskal_wallis(groups)
         results.append(omnibus)
         post_hoc = dunn(groups, adjust=settings.adjust)
-        if math.isfinite(omnibus.p_value) and omnibus.p_value >= settings.alpha:
-            for row in post_hoc:
-                row.note = "; ".join(filter(None, [f"Kruskal-Wallis not significant (p = {_fmt(omnibus.p_value)}); post-hoc result not used for marks", row.note]))
+        mark_unused_post_hoc(omnibus, post_hoc, settings.alpha, "Kruskal-Wallis")
         results.extend(post_hoc)
     return results
 
@@ -499,17 +497,30 @@ def compare_conditions(observations: pd.DataFrame, settings: StatSettings = Stat
     return frame
 
 
+#: Each post-hoc test and the omnibus test of its family that must be significant for it to count.
+POST_HOC_OMNIBUS: dict[str, str] = {"dunn": "kruskal", "conover_friedman": "friedman"}
+
+
+def mark_unused_post_hoc(omnibus: StatResult, post_hoc: list[StatResult], alpha: float, label: str) -> None:
+    """Note on each post-hoc row that it does not count when its omnibus test is not significant."""
+    if math.isfinite(omnibus.p_value) and omnibus.p_value >= alpha:
+        for row in post_hoc:
+            row.note = "; ".join(filter(None, [f"{label} not significant (p = {_fmt(omnibus.p_value)}); post-hoc result not used for marks", row.note]))
+
+
 def significant(tests: pd.DataFrame, alpha: float) -> pd.Series:
-    """Which rows of ``tests`` are significant: ``p_adjusted < alpha``; a Dunn row also needs its
-    family's Kruskal-Wallis test to be significant."""
+    """Which rows of ``tests`` are significant: ``p_adjusted < alpha``; a post-hoc row (Dunn,
+    Conover) also needs its family's omnibus test (Kruskal-Wallis, Friedman) to be significant."""
     p = tests["p_adjusted"].where(tests["p_adjusted"].notna(), tests["p_value"]).astype(float)
     hit = p < alpha
-    kruskal = tests[tests["test"] == "kruskal"].set_index(list(FAMILY_KEYS))["p_value"].astype(float)
-    is_dunn = tests["test"] == "dunn"
-    if is_dunn.any():
-        family_index = pd.MultiIndex.from_frame(tests.loc[is_dunn, list(FAMILY_KEYS)])
-        omnibus = kruskal.reindex(family_index).to_numpy()
-        hit.loc[is_dunn] = hit.loc[is_dunn].to_numpy() & (omnibus < alpha)
+    for post_hoc, omnibus_test in POST_HOC_OMNIBUS.items():
+        is_post_hoc = tests["test"] == post_hoc
+        if not is_post_hoc.any():
+            continue
+        omnibus_p = tests[tests["test"] == omnibus_test].set_index(list(FAMILY_KEYS))["p_value"].astype(float)
+        family_index = pd.MultiIndex.from_frame(tests.loc[is_post_hoc, list(FAMILY_KEYS)])
+        omnibus = omnibus_p.reindex(family_index).to_numpy()
+        hit.loc[is_post_hoc] = hit.loc[is_post_hoc].to_numpy() & (omnibus < alpha)
     return hit.fillna(False).astype(bool)
 
 

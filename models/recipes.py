@@ -39,7 +39,7 @@ import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from server.core.config import SHIPPED_CHECKPOINT_DIR
-from server.errors import ConfigError
+from server.errors import ConfigError, validation_problems
 
 RECIPES_FILE = SHIPPED_CHECKPOINT_DIR / "recipes.yaml"
 MANIFEST_FILE = "manifest.json"
@@ -180,10 +180,7 @@ def load_recipes(path: str | Path = RECIPES_FILE) -> Recipes:
     try:
         return Recipes.model_validate(raw)
     except ValidationError as exc:
-        problems = "; ".join(
-            f"{'.'.join(str(p) for p in error['loc']) or '(top level)'}: {error['msg']}" for error in exc.errors()
-        )
-        raise ConfigError(f"{file}: {problems}") from None
+        raise ConfigError(f"{file}: {validation_problems(exc)}") from None
 
 
 def weights_sha256(payload: dict[str, Any]) -> str:

@@ -10,6 +10,15 @@ from __future__ import annotations
 from collections.abc import Iterable
 
 
+def validation_problems(exc) -> str:
+    """A pydantic ``ValidationError`` as one line: ``<field path>: <message>`` per problem, joined
+    by ``; `` (pydantic's "Value error, " prefix dropped; ``(top level)`` for the whole input)."""
+    return "; ".join(
+        f"{'.'.join(str(part) for part in error['loc']) or '(top level)'}: {error['msg'].removeprefix('Value error, ')}"
+        for error in exc.errors(include_url=False)
+    )
+
+
 class TeleopStudyError(Exception):
     """Root of every error raised on purpose by teleop-study."""
 

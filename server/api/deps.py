@@ -66,7 +66,9 @@ LoginTokenDep = Annotated[str | None, Depends(login_token)]
 SAFE_METHODS = frozenset({"GET", "HEAD", "OPTIONS"})
 
 
-def get_current_user(request: Request, db: SessionDep, token: LoginTokenDep, credentials: BearerDep) -> User:
+def get_current_user(
+    request: Request, db: SessionDep, settings: SettingsDep, token: LoginTokenDep, credentials: BearerDep
+) -> User:
     if token is None:
         raise HTTPException(
             status.HTTP_401_UNAUTHORIZED, "not authenticated: log in first", headers={"WWW-Authenticate": "Bearer"}
@@ -75,7 +77,6 @@ def get_current_user(request: Request, db: SessionDep, token: LoginTokenDep, cre
         # The session cookie rides along on any request the browser makes; a change it authorises
         # must come from this server's own pages (as the dashboard's forms are checked).
         origin = request.headers.get("origin")
-        settings: Settings = request.app.state.settings
         if origin is not None and not same_origin(origin, request.headers.get("host", ""), settings.public_base_url):
             raise HTTPException(status.HTTP_403_FORBIDDEN, "cross-origin requests are refused")
     try:

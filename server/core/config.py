@@ -109,12 +109,9 @@ def get_settings(**overrides: object) -> Settings:
     """
     from pydantic import ValidationError
 
-    from server.errors import ConfigError
+    from server.errors import ConfigError, validation_problems
 
     try:
         return Settings(**{key: value for key, value in overrides.items() if value is not None})
     except ValidationError as exc:
-        problems = "; ".join(
-            f"{'.'.join(str(p) for p in error['loc'])}: {error['msg']}" for error in exc.errors()
-        )
-        raise ConfigError(f"invalid setting: {problems}") from None
+        raise ConfigError(f"invalid setting: {validation_problems(exc)}") from None
