@@ -18,7 +18,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
             "Tables B.3 and B.4 (Markdown and LaTeX), figures (PNG and SVG) and report.md to OUT. "
             "Every pair of conditions per task, cohort and metric is compared with Mann-Whitney U, "
             "Brunner-Munzel, Mood's median test and (where Shapiro-Wilk passes) Welch's t-test; three "
-            "or more conditions add Kruskal-Wallis and Dunn's test."
+            "or more conditions add Kruskal-Wallis and Dunn's test. The comparisons the protocol declares (its "
+            "analysis: block, carried by the export as analysis.json) pool conditions across tasks and cohorts "
+            "and are written to comparisons.csv."
         ),
     )
     p.add_argument("export_dir", metavar="DIR", type=Path, help="export directory written by `teleop-study export`")
@@ -33,17 +35,27 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--seed", type=int, default=0, help="seed of Monte Carlo permutation tests (default 0)")
     p.add_argument("--resamples", type=int, default=9999, help="Monte Carlo resamples when a permutation test is too large to enumerate (default 9999)")
     p.add_argument("--no-figures", action="store_true", help="skip the figures")
+    p.add_argument("--plan", type=Path, default=None, metavar="FILE",
+                   help="run the comparisons of FILE (a protocol YAML with an analysis: block, or an analysis.json) "
+                        "instead of those the export carries")
     p.set_defaults(func=cmd_analyze)
 
 
 def cmd_analyze(args: argparse.Namespace) -> int:
+    from analysis.dataset import read_plan
+    from analysis.errors import AnalysisError
     from analysis.options import make_options
     from analysis.pipeline import run_analysis
 
     options = make_options(
         conventions=args.conventions, ddof=args.ddof, adjust=args.adjust, alpha=args.alpha, seed=args.seed, resamples=args.resamples, figures=not args.no_figures
     )
-    result = run_analysis(args.export_dir, args.out, options)
+    plan = None
+    if args.plan is not None:
+        plan = read_plan(args.plan)
+        if plan is None:
+            raise AnalysisError(f"{args.plan} declares no comparisons (no analysis: block)")
+    result = run_analysis(args.export_dir, args.out, options, plan=plan)
     print(f"wrote {len(result.files)} files to {result.out}")
     print(f"{len(result.tests)} tests, {result.n_significant} significant (p_adjusted < {options.alpha:g})")
     print(f"report: {result.out / 'report.md'}")

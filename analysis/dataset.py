@@ -22,6 +22,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from analysis.design import AnalysisPlan, parse_plan
 from analysis.errors import AnalysisError
 from analysis.metrics import TICK_COLUMNS, TRIAL_KEYS, tick_metrics_by_trial
 from analysis.scoring import ScoredSurveys, score_surveys
@@ -56,6 +57,9 @@ class Export:
         surveys: Scored surveys (empty when there is no ``surveys.csv``).
         tick_trials: Number of trials whose tick-derived metrics were recomputed from tick logs.
         notes: What the loader noticed, for the report.
+        plan: The comparisons the study declares (``analysis.json``, or the ``analysis:`` block of
+            the latest ``protocol_v<N>.yaml``); None when it declares none.
+        plan_source: The file the plan came from.
     """
 
     directory: Path
@@ -63,6 +67,44 @@ class Export:
     surveys: ScoredSurveys
     tick_trials: int = 0
     notes: list[str] = field(default_factory=list)
+    plan: AnalysisPlan | None = None
+    plan_source: str = ""
+
+
+_PROTOCOL_FILE = re.compile(r"^protocol_v(\d+)\.ya?ml$")
+
+
+def read_plan(path: Path) -> AnalysisPlan | None:
+    """The comparisons of a file: ``analysis.json`` (the plan itself), or a protocol YAML file's
+    ``analysis:`` block (None when it has none).
+
+    Raises:
+        AnalysisError: The file cannot be read or the plan is invalid.
+    """
+    import json
+
+    import yaml
+
+    try:
+        text = path.read_text(encoding="utf-8")
+        data = json.loads(text) if path.suffix == ".json" else (yaml.safe_load(text) or {}).get("analysis")
+    except (OSError, ValueError, yaml.YAMLError, AttributeError) as exc:
+        raise AnalysisError(f"cannot read the comparisons of {path}: {exc}") from None
+    return None if data is None else parse_plan(data, source=str(path))
+
+
+def find_plan(directory: Path) -> tuple[AnalysisPlan | None, str]:
+    """The plan an export carries and the file it came from (see :attr:`Export.plan`)."""
+    candidates = [directory / "analysis.json"]
+    versions = sorted((int(m.group(1)), p) for p in directory.glob("protocol_v*.y*ml") if (m := _PROTOCOL_FILE.match(p.name)))
+    if versions:
+        candidates.append(versions[-1][1])
+    for path in candidates:
+        if path.exists():
+            plan = read_plan(path)
+            if plan is not None:
+                return plan, path.name
+    return None, ""
 
 
 def _label(series: pd.Series) -> pd.Series:
@@ -276,7 +318,8 @@ def load_export(directory: str | Path) -> Export:
     else:
         notes.append("no surveys.csv; survey metrics are absent")
         scored = ScoredSurveys(values=pd.DataFrame(columns=["study", "participant", "cohort", "task", "condition", "metric", "value"]))
-    return Export(directory=directory, trials=trials, surveys=scored, tick_trials=tick_trials, notes=notes)
+    plan, plan_source = find_plan(directory)
+    return Export(directory=directory, trials=trials, surveys=scored, tick_trials=tick_trials, notes=notes, plan=plan, plan_source=plan_source)
 
 
 def outcome_categories(outcomes: pd.Series) -> list[str]:

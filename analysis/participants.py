@@ -54,7 +54,7 @@ def participant_values(observations: pd.DataFrame) -> pd.DataFrame:
     return values.groupby(keys, sort=False, as_index=False)["value"].mean()
 
 
-def _is_paired(table: pd.DataFrame) -> bool:
+def is_paired(table: pd.DataFrame) -> bool:
     """Whether every participant has a value under every condition (rows: participants)."""
     return len(table) >= 2 and not table.isna().any().any()
 
@@ -105,10 +105,10 @@ def conover_friedman(table: pd.DataFrame, *, adjust: str) -> list[StatResult]:
     return results
 
 
-def _family_tests(family: pd.DataFrame, settings: StatSettings) -> tuple[str, int, list[StatResult]]:
+def family_tests(family: pd.DataFrame, settings: StatSettings) -> tuple[str, int, list[StatResult]]:
     conditions = ordered_conditions(family["condition"])
     table = family.pivot_table(index="participant", columns="condition", values="value", aggfunc="mean")[conditions]
-    if _is_paired(table):
+    if is_paired(table):
         if len(conditions) == 2:
             return "within", len(table), [wilcoxon_signed_rank(
                 table[conditions[0]].to_numpy(), table[conditions[1]].to_numpy(), group_a=conditions[0], group_b=conditions[1])]
@@ -137,7 +137,7 @@ def compare_participants(observations: pd.DataFrame, settings: StatSettings = St
     for (task, cohort, metric), family in values.groupby(list(FAMILY_KEYS), sort=False):
         if family["condition"].nunique() < 2:
             continue
-        design, n, results = _family_tests(family, settings)
+        design, n, results = family_tests(family, settings)
         for result in results:
             if math.isfinite(result.p_value) and not math.isfinite(result.p_adjusted):
                 result.p_adjusted = result.p_value  # a single test of its family

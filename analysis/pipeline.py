@@ -9,6 +9,10 @@ Output layout (``OUT``)::
     tables/b3__<task>__<cohort>.md|.tex   summary statistics (Table B.3 shape)
     tables/b4__<task>__<cohort>.md|.tex   trial metrics, mean ± std (Table B.4 shape)
     figures/<task>__<cohort>__<kind>.png|.svg
+    comparisons.csv                 one row per test of the comparisons the protocol declares
+    comparisons_summary.csv         one row per (comparison, metric, group)
+    tables/cmp__<comparison>.md|.tex      summary statistics of a comparison (Table B.3 shape)
+    figures/cmp__<comparison>__violins.png|.svg
 
 See :mod:`analysis.stats` for the tests and :mod:`analysis.tables` for the marks.
 """
@@ -21,6 +25,8 @@ from pathlib import Path
 import pandas as pd
 
 from analysis import figures, tables
+from analysis.comparisons import COMPARISON_SUMMARY_COLUMNS, COMPARISON_TESTS_COLUMNS, POOLED, run_comparisons
+from analysis.design import AnalysisPlan
 from analysis.dataset import Export, load_export, observations
 from analysis.errors import AnalysisError
 from analysis.labels import slug
@@ -46,8 +52,12 @@ def _families(obs: pd.DataFrame) -> list[tuple[str, str]]:
     return sorted(map(tuple, pairs.to_numpy().tolist()))
 
 
-def run_analysis(export_dir: str | Path, out_dir: str | Path, options: AnalysisOptions | None = None) -> AnalysisResult:
+def run_analysis(
+    export_dir: str | Path, out_dir: str | Path, options: AnalysisOptions | None = None, *, plan: AnalysisPlan | None = None
+) -> AnalysisResult:
     """Analyse an export directory and write the outputs to ``out_dir`` (created if needed).
+
+    ``plan`` replaces the comparisons the export carries (:attr:`analysis.dataset.Export.plan`).
 
     Raises:
         AnalysisError: The export is missing or malformed.
@@ -101,12 +111,61 @@ def run_analysis(export_dir: str | Path, out_dir: str | Path, options: AnalysisO
         files += [path for _, path in entry["tables"]]
         sections.append(entry)
 
+    if plan is not None:
+        export.plan, export.plan_source = plan, "given"
+    comparison_entries = _run_comparisons(export, obs, options, out, files) if export.plan is not None else []
+
     report_path = write_report(
-        out, export=export, obs=obs, tests=tests_flagged, sections=sections, options=options, participant_tests=participant_tests
+        out, export=export, obs=obs, tests=tests_flagged, sections=sections, options=options, participant_tests=participant_tests,
+        comparisons=comparison_entries,
     )
     files.append(report_path)
     n_significant = int(tests_flagged["significant"].sum()) if not tests_flagged.empty else 0
     return AnalysisResult(out=out, summary=summary, tests=tests, files=files, n_significant=n_significant)
+
+
+def _run_comparisons(export: Export, obs: pd.DataFrame, options: AnalysisOptions, out: Path, files: list[Path]) -> list[dict]:
+    """Run the declared comparisons; write comparisons.csv, comparisons_summary.csv, their tables
+    and figures; return one report entry per comparison."""
+    assert export.plan is not None
+    results = run_comparisons(obs, export.plan, options.settings(), ddof=options.ddof)
+    all_tests = _concat([r.tests for r in results.values()], COMPARISON_TESTS_COLUMNS)
+    all_summary = _concat([r.summary for r in results.values()], COMPARISON_SUMMARY_COLUMNS)
+    all_tests.to_csv(out / "comparisons.csv", index=False)
+    all_summary.to_csv(out / "comparisons_summary.csv", index=False)
+    files += [out / "comparisons.csv", out / "comparisons_summary.csv"]
+    entries = []
+    for comparison in export.plan.comparisons:
+        result = results[comparison.name]
+        export.notes.extend(result.notes)
+        flagged = result.tests.assign(significant=significant(_as_family(result.tests), options.alpha) if not result.tests.empty else pd.Series(dtype=bool))
+        entry = {"comparison": comparison, "tests": flagged, "summary": result.summary, "tables": [], "figures": []}
+        if not result.summary.empty:
+            family_summary = result.summary.assign(task=comparison.name, cohort=POOLED)
+            family_tests = _as_family(flagged)
+            name = f"cmp__{slug(comparison.name)}"
+            md, tex = tables.render_b3(family_summary, family_tests, task=comparison.title, cohort=POOLED, alpha=options.alpha,
+                                       adjust=options.adjust, ddof=options.ddof)
+            entry["tables"] += _write(out / "tables" / name, md, tex, "Summary statistics (Table B.3 shape)")
+            files += [path for _, path in entry["tables"]]
+            if options.figures:
+                paths = figures.violins(result.observations, family_tests, list(comparison.groups), title=comparison.title,
+                                        stem=out / "figures" / f"{name}__violins")
+                if paths:
+                    entry["figures"].append(("Violin plots: success, time, NASA-TLX", paths))
+                    files += paths
+        entries.append(entry)
+    return entries
+
+
+def _concat(frames: list[pd.DataFrame], columns: tuple[str, ...]) -> pd.DataFrame:
+    frames = [frame for frame in frames if not frame.empty]
+    return pd.concat(frames, ignore_index=True) if frames else pd.DataFrame(columns=list(columns))
+
+
+def _as_family(tests: pd.DataFrame) -> pd.DataFrame:
+    """Comparison test rows in the per-family shape (task = comparison, cohort = pooled)."""
+    return tests.assign(task=tests["comparison"], cohort=POOLED)
 
 
 def _write(stem: Path, markdown: str, latex: str, caption: str) -> list[tuple[str, Path]]:

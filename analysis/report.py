@@ -148,9 +148,51 @@ def _participant_section(tests: pd.DataFrame | None, options) -> list[str]:
     return lines + (hits or ["None."]) + [""]
 
 
+def _comparisons_section(entries: list[dict], export, out: Path, options) -> list[str]:
+    if not entries:
+        return []
+    lines = [
+        "## Comparisons declared in the protocol",
+        "",
+        f"From `{export.plan_source}`. Each comparison pools the named conditions across its tasks and cohorts; "
+        "[comparisons.csv](comparisons.csv) has every test, [comparisons_summary.csv](comparisons_summary.csv) every group's statistics.",
+        "",
+    ]
+    for entry in entries:
+        comparison, tests, summary = entry["comparison"], entry["tests"], entry["summary"]
+        included = "; ".join(f"{s.task} ({', '.join(s.cohorts) if s.cohorts else 'every cohort'})" for s in comparison.include)
+        groups = "; ".join(f"{g} = {' + '.join(c)}" for g, c in comparison.groups.items())
+        lines += [f"### {comparison.title} (`{comparison.name}`)", ""]
+        if comparison.reference:
+            lines += [f"Reference: {comparison.reference}.", ""]
+        lines += [f"- Data: {included}.", f"- Groups: {groups}.", f"- Unit: {comparison.unit}."]
+        if not summary.empty:
+            sizes = summary.groupby("group", sort=False)["participants"].max()
+            lines.append("- Participants per group: " + ", ".join(f"{g} {int(n)}" for g, n in sizes.items()) + ".")
+        lines.append("")
+        if tests.empty:
+            lines += ["No test could be run (see the notes on the data).", ""]
+            continue
+        lines += ["| Metric | Test | Groups | n (participants / observations) | Statistic | p | p_adjusted | Significant |",
+                  "|:---|:---|:---|---:|---:|---:|---:|:---|"]
+        for row in sorted(tests.itertuples(index=False), key=lambda r: metric_sort_key(r.metric)):
+            pair = "all groups" if row.group_a == "all" else f"{row.group_a} vs {row.group_b}"
+            lines.append(f"| {metric_label(row.metric)} | {TEST_LABELS[row.test]} | {pair} | {row.participants} / {row.observations} | "
+                         f"{_stat(row.statistic)} | {_p(row.p_value)} | {_p(row.p_adjusted)} | {'yes' if row.significant else ''} |")
+        lines.append("")
+        for caption, path in entry["tables"]:
+            if path.suffix == ".md":
+                lines.append(f"- {caption}: [Markdown]({_rel(path, out)}), [LaTeX]({_rel(path.with_suffix('.tex'), out)})")
+        for caption, paths in entry["figures"]:
+            png = next(p for p in paths if p.suffix == ".png")
+            lines += ["", f"![{comparison.title}: {caption}]({_rel(png, out)})"]
+        lines.append("")
+    return lines
+
+
 def write_report(
     out: Path, *, export, obs: pd.DataFrame, tests: pd.DataFrame, sections: list[dict], options,
-    participant_tests: pd.DataFrame | None = None,
+    participant_tests: pd.DataFrame | None = None, comparisons: list[dict] | None = None,
 ) -> Path:
     """Write ``out/report.md`` and return its path."""
     lines = [
@@ -163,6 +205,7 @@ def write_report(
         "[tests.csv](tests.csv) (one row per test, with its method, sidedness and notes).",
         "",
     ]
+    lines += _comparisons_section(comparisons or [], export, out, options)
     lines += _significant_section(tests, options)
     lines += _participant_section(participant_tests, options)
     lines += _data_section(export, obs)

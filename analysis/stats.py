@@ -428,17 +428,22 @@ def adjust_pvalues(p_values: Sequence[float], method: str) -> tuple[np.ndarray, 
     return adjusted, f"p_adjusted: {ADJUST_LABELS[method]} over {count} pairs"
 
 
-def compare_groups(groups: Mapping[str, Sequence[float]], settings: StatSettings = StatSettings()) -> list[StatResult]:
+def compare_groups(
+    groups: Mapping[str, Sequence[float]], settings: StatSettings = StatSettings(), tests: Sequence[str] | None = None
+) -> list[StatResult]:
     """Every test of one family: the pairwise tests, then Kruskal-Wallis and Dunn for k ≥ 3.
 
     Args:
         groups: Condition name -> observations (NaN are dropped), in display order.
         settings: Test settings.
+        tests: Only these: names of :data:`PAIRWISE_TESTS`, and ``kruskal_dunn`` for Kruskal-Wallis
+            then Dunn (at any number of groups). Default: every pairwise test, and Kruskal-Wallis
+            with Dunn for three groups or more.
     """
     names = list(groups)
     pairs = list(itertools.combinations(names, 2))
     results: list[StatResult] = []
-    for test in PAIRWISE_TESTS:
+    for test in PAIRWISE_TESTS if tests is None else [t for t in PAIRWISE_TESTS if t in tests]:
         rows = []
         for a, b in pairs:
             if test == "mann_whitney":
@@ -455,7 +460,7 @@ def compare_groups(groups: Mapping[str, Sequence[float]], settings: StatSettings
             if math.isfinite(row.p_value):
                 row.method = f"{row.method}; {how}"
         results.extend(rows)
-    if len(names) >= 3:
+    if (len(names) >= 3) if tests is None else ("kruskal_dunn" in tests and len(names) >= 2):
         omnibus = kruskal_wallis(groups)
         results.append(omnibus)
         post_hoc = dunn(groups, adjust=settings.adjust)

@@ -152,3 +152,63 @@ def write_synthetic_export(
     if with_ticks:
         pd.concat(tick_frames, ignore_index=True).to_parquet(out / "ticks.parquet", index=False)
     return out
+
+
+def write_protocol_export(protocol, out_dir: str | Path, *, seed: int = 0, participants: int | dict[str, int] | None = None) -> Path:
+    """A synthetic export shaped by a protocol: its cohorts, blocks, conditions, trial counts and surveys.
+
+    Every participant of a cohort does the cohort's blocks with every condition, the block's test
+    trials each, and answers the block's surveys once per condition; conditions listed later in a
+    block do worse, as in :func:`write_synthetic_export`. No tick logs. ``analysis.json`` carries the
+    protocol's ``analysis:`` block, as a real export does.
+
+    Args:
+        protocol: A :class:`server.protocols.Protocol`.
+        participants: Per cohort: one number for every cohort, a cohort -> number mapping, or None
+            for each cohort's ``target_n`` (3 where it has none).
+    """
+    import json
+
+    from server.protocols.instruments import INSTRUMENTS
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    rng = np.random.default_rng(seed)
+    trial_rows, survey_rows = [], []
+    number = itertools.count(1)
+    for design in protocol.designs():
+        if isinstance(participants, dict):
+            n = participants.get(design.name, 0)
+        else:
+            n = participants if participants is not None else (design.target_n or 3)
+        for _ in range(n):
+            participant = f"P{next(number):04d}"
+            for block in design.blocks:
+                names = [c.name for c in block.conditions]
+                for c, condition in enumerate(names):
+                    level = c / max(len(names) - 1, 1)
+                    base = {"study": protocol.name, "participant": participant, "cohort": design.name, "task": block.task, "condition": condition}
+                    for trial in range(1, block.test.trials + 1):
+                        success = bool(rng.random() < 0.9 - 0.45 * level)
+                        trial_rows.append({
+                            **base, "trial": trial, "practice": False, "success": success,
+                            "outcome": ("complete" if success else "failed") if block.task.startswith("pick_pour") else None,
+                            "duration_s": float(np.clip(rng.normal(60 * (1 + 0.6 * level), 10), 5, 300)),
+                            "resets_voluntary": int(rng.poisson(0.3)), "resets_involuntary": int(rng.poisson(0.2)),
+                            "mode_switches": int(rng.poisson(4 + 10 * level)),
+                        })
+                    for name in block.surveys.instruments if block.surveys is not None else ():
+                        instrument = INSTRUMENTS[name]
+                        span = instrument.maximum - instrument.minimum
+                        for item in instrument.items:
+                            raw = rng.normal(instrument.minimum + span * (0.7 - 0.4 * level), span / 6)
+                            score = instrument.minimum + instrument.step * round((np.clip(raw, instrument.minimum, instrument.maximum) - instrument.minimum) / instrument.step)
+                            survey_rows.append({**base, "instrument": instrument.export_name, "item": item.name, "score": int(score)})
+                        for a, b in instrument.pairs:
+                            survey_rows.append({**base, "instrument": instrument.export_name, "item": nasa_tlx_pair_item(a, b), "score": int(rng.random() < 0.5)})
+    trials = pd.DataFrame(trial_rows).reindex(columns=list(TRIAL_COLUMNS))
+    trials.to_csv(out / "trials.csv", index=False)
+    pd.DataFrame(survey_rows, columns=["study", "participant", "cohort", "task", "condition", "instrument", "item", "score"]).to_csv(out / "surveys.csv", index=False)
+    if protocol.analysis is not None:
+        (out / "analysis.json").write_text(json.dumps(protocol.analysis.model_dump(mode="json", exclude_none=True), indent=2) + "\n", encoding="utf-8")
+    return out

@@ -18,6 +18,7 @@ COMMAND_MODULES = (
     "server.commands.sim",
     "server.commands.serve",
     "server.commands.pilot",
+    "server.commands.reproduce",
     "server.commands.live",
     "server.commands.study",
     "models.commands",

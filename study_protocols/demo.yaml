@@ -54,3 +54,12 @@ blocks:
     surveys:
       instruments: [competence, nasa_tlx_raw]
       when: after_condition
+# A comparison the demo was designed for, pooled over two conditions: `teleop-study analyze` runs it
+# beside the per-task tables (comparisons.csv), from the analysis.json the export carries.
+analysis:
+  comparisons:
+    - name: learned_vs_engineered
+      title: The learned map against the two engineered ones
+      include: [{task: pick_place}]
+      groups: {learned: [scl], engineered: [cartesian_ms, joint_ms]}
+      metrics: [success, duration_s, mode_switches, competence.score, nasa_tlx.raw]

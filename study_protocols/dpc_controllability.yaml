@@ -185,3 +185,41 @@ cohorts:
           - map: pca
             checkpoint: pca_pick_pour_return.pt
             n_modes: 3
+# The comparisons of §4.2: the thesis pools tasks and cohorts per research question ("We aggregate
+# results between tasks when discussing results that address specific questions") and uses the
+# Mann-Whitney test (p < 0.05); the Mood's median test for the Likert answers of Fig. 4.12.
+analysis:
+  comparisons:
+    - name: q1_modes
+      title: "Q1: DPC with one mode against three, Barrier & Shelf"
+      reference: "§4.2.2, Fig. 4.11"
+      include:
+        - {task: barrier}
+        - {task: shelf, cohorts: [kinova_dpc_vs_1mode]}
+      groups: {one_mode: [dpc_1mode], three_modes: [dpc]}
+      metrics: [duration_s, success, competence.score]
+      tests: [mann_whitney]
+    - name: barrier_modes
+      title: Barrier, DPC with 1, 2 and 3 modes over the three Kinova cohorts
+      reference: "§4.2.1, Table 4.1, Appendix B"
+      include: [{task: barrier}]
+      groups: {dpc_1mode: [dpc_1mode], dpc_2mode: [dpc_2mode], dpc_3mode: [dpc]}
+      metrics: [success, duration_s, mode_switches, competence.score]
+    - name: q2_state
+      title: "Q2: DPC against PCA, Shelf & Pour"
+      reference: "§4.2.3, Fig. 4.12"
+      include:
+        - {task: shelf, cohorts: [kinova_dpc_vs_pca]}
+        - {task: pick_pour_return, cohorts: [franka_dpc_vs_pca]}
+      groups: {dpc: [dpc], pca: [pca]}
+      metrics: [success, competence.score, likert.*]
+      tests: [mann_whitney, mood_median]
+    - name: q3_learned_vs_engineered
+      title: "Q3: DPC against Cartesian mode switching, Shelf & Pour"
+      reference: "§4.2.4, Fig. 4.13"
+      include:
+        - {task: shelf, cohorts: [kinova_dpc_vs_cartesian]}
+        - {task: pick_pour_return, cohorts: [franka_dpc_vs_cartesian]}
+      groups: {dpc: [dpc], cartesian_ms: [cartesian_ms]}
+      metrics: [duration_s, success, mode_switches, nasa_tlx.weighted]
+      tests: [mann_whitney]

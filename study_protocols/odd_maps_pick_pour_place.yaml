@@ -58,3 +58,24 @@ blocks:
     surveys:
       instruments: [nasa_tlx_weighted, likert5]
       when: after_condition
+# The comparisons of §4.1.3 (Figs. 4.7-4.9): Dunn's test on the NASA-TLX and the 5-item Likert
+# answers across the four maps; the subtask outcomes of Fig. 4.9; and the three odd maps alone,
+# which the section finds not significantly different.
+analysis:
+  comparisons:
+    - name: four_maps
+      title: Pick, pour and place, four maps
+      reference: "§4.1.3, Figs. 4.7-4.9"
+      include: [{task: pick_pour_place}]
+      groups: {ms: [cartesian_ms], noah: [noah], ae_loss: [ae_loss], scl: [scl]}
+      metrics: [success, outcome.*, nasa_tlx.weighted, likert5.*]
+      tests: [kruskal_dunn]
+      unit: participant
+    - name: odd_maps
+      title: Pick, pour and place, the three odd maps
+      reference: "§4.1.3"
+      include: [{task: pick_pour_place}]
+      groups: {noah: [noah], ae_loss: [ae_loss], scl: [scl]}
+      metrics: [success, duration_s, nasa_tlx.weighted]
+      tests: [kruskal_dunn]
+      unit: participant

@@ -50,3 +50,15 @@ blocks:
     surveys:
       instruments: [likert5, nasa_tlx_weighted]
       when: after_condition
+# The comparisons of §4.1.2 (Figs. 4.3-4.5): Kruskal-Wallis on the success rates, then Dunn's test;
+# the 5-item Likert answers and the NASA-TLX by Dunn's test.
+analysis:
+  comparisons:
+    - name: pouring_interfaces
+      title: Pouring, SCL against CAE and mode switching
+      reference: "§4.1.2, Figs. 4.3-4.5"
+      include: [{task: pouring}]
+      groups: {scl: [scl], cae: [cae], ms: [cartesian_ms]}
+      metrics: [success, duration_s, mode_switches, likert5.*, nasa_tlx.weighted]
+      tests: [kruskal_dunn]
+      unit: participant

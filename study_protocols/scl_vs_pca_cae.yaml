@@ -62,3 +62,29 @@ blocks:
         checkpoint: cae_pick_place.pt
     training: {trials: 1, time_limit_s: 300}
     test: {trials: 2, time_limit_s: 90}
+# The comparisons of §4.1.1: Fig. 4.2 reports each task's success rates, and the test is "the number
+# of successful trials for each participant" (every participant uses every map: paired tests on each
+# participant's success rate, Friedman then Conover; per-trial tests as well).
+analysis:
+  comparisons:
+    - name: table_cleaning_success
+      title: Table cleaning, success per participant
+      reference: "§4.1.1, Fig. 4.2"
+      include: [{task: table_cleaning}]
+      groups: {scl: [scl], pca: [pca], cae: [cae]}
+      metrics: [success, duration_s]
+      unit: participant
+    - name: pick_place_success
+      title: Pick and place, success per participant
+      reference: "§4.1.1, Fig. 4.2"
+      include: [{task: pick_place}]
+      groups: {scl: [scl], pca: [pca], cae: [cae]}
+      metrics: [success, duration_s]
+      unit: participant
+    - name: both_tasks_trials
+      title: Table cleaning and pick and place, per trial
+      reference: "§4.1.1"
+      include: [{task: table_cleaning}, {task: pick_place}]
+      groups: {scl: [scl], pca: [pca], cae: [cae]}
+      metrics: [success]
+      tests: [mann_whitney, kruskal_dunn]

@@ -56,7 +56,7 @@ def test_export_writes_every_file(exported):
     out = exported["out"]
     names = sorted(p.name for p in out.iterdir())
     assert names == sorted([
-        "README", "conditions.csv", "events.csv", "interrupted_trials.csv", "manifest.json", "protocol_v1.yaml",
+        "README", "analysis.json", "conditions.csv", "events.csv", "interrupted_trials.csv", "manifest.json", "protocol_v1.yaml",
         "surveys.csv", "ticks.parquet", "trials.csv",
     ])
     manifest = json.loads((out / "manifest.json").read_text())

@@ -40,8 +40,9 @@ from pydantic import (
     model_validator,
 )
 
+from analysis.design import AnalysisPlan, survey_metric_problems
 from server.errors import TeleopStudyError
-from server.protocols.instruments import InstrumentName
+from server.protocols.instruments import INSTRUMENTS, InstrumentName
 
 SCHEMA_VERSION = 1
 #: The cohort name of a protocol without between-subject cohorts.
@@ -499,6 +500,9 @@ class Protocol(StrictModel):
         blocks: The blocks, for every cohort that does not bring its own.
         block_order: How the order of blocks is counterbalanced.
         cohorts: Between-subject cohorts; without them everyone is in cohort ``main``.
+        analysis: The comparisons the study was designed for, pooled across tasks and cohorts
+            (:mod:`analysis.design`); every task, cohort, condition and survey metric they name must
+            exist in the protocol.
     """
 
     schema_version: Literal[1] = SCHEMA_VERSION
@@ -518,6 +522,7 @@ class Protocol(StrictModel):
     blocks: list[Block] = Field(default_factory=list, max_length=20)
     block_order: CounterbalanceField = Field(default_factory=Counterbalance)
     cohorts: list[Cohort] = Field(default_factory=list, max_length=50)
+    analysis: AnalysisPlan | None = None
 
     _check_robot = field_validator("robot")(classmethod(lambda cls, v, info: _robot_registered(v, info)))
 
@@ -556,10 +561,29 @@ class Protocol(StrictModel):
                     letter = next(letters)
                     if condition.label is None:
                         condition.label = self.label_format.format(letter=letter)
+        if self.analysis is not None:
+            self._check_analysis(self.analysis)
         names = _names(info)
         if names is not None:
             self._check_mode_counts(names)
         return self
+
+    def _check_analysis(self, plan: AnalysisPlan) -> None:
+        """Every comparison names tasks, cohorts, conditions and survey items the protocol has."""
+        runs: dict[str, dict[str, tuple[set[str], set[str]]]] = {}
+        for design in self.designs():
+            tasks = runs.setdefault(design.name, {})
+            for block in design.blocks:
+                conditions, surveyed = tasks.setdefault(block.task, (set(), set()))
+                conditions.update(c.name for c in block.conditions)
+                if block.surveys is not None:
+                    surveyed.update(INSTRUMENTS[name].export_name for name in block.surveys.instruments)
+        plan.check_against(runs)
+        items = {i.export_name: [item.name for item in i.items] for i in INSTRUMENTS.values()}
+        for comparison in plan.comparisons:
+            problems = survey_metric_problems(comparison.metrics, items)
+            if problems:
+                raise ValueError(f"analysis comparison {comparison.name!r}: unknown survey metric(s): {'; '.join(problems)}")
 
     def _check_mode_counts(self, names: KnownNames) -> None:
         """A declared ``n_modes`` must match what a map without a checkpoint really offers."""

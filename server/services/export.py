@@ -9,6 +9,7 @@
 * ``interrupted_trials.csv``: trial attempts cut off by a crash or a closed tab (repeated later);
 * ``conditions.csv``: the label-to-condition key (analysts are unblinded);
 * ``protocol_v<N>.yaml``: each protocol version as written;
+* ``analysis.json``: the comparisons the latest version declares (its ``analysis:`` block);
 * ``README``: what every column means; ``manifest.json``: counts, hashes and provenance.
 
 Participants appear only under their pseudonymous codes (``P0001``); link tokens, identities
@@ -197,6 +198,10 @@ def export_study(db: Session, study: Study, out_dir: str | Path, *, actor: str) 
                 seen.add(marker)
                 condition_rows.append(row)
     _write_csv(out / "conditions.csv", CONDITION_COLUMNS, condition_rows)
+    latest = version_protocol(versions[-1]) if versions else None
+    if latest is not None and latest.analysis is not None:
+        plan = latest.analysis.model_dump(mode="json", exclude_none=True)
+        (out / "analysis.json").write_text(json.dumps(plan, indent=2, ensure_ascii=False) + "\n", encoding="utf-8")
     (out / "README").write_text(_readme(study, mode_columns), encoding="utf-8")
 
     for path in sorted(out.iterdir()):
@@ -447,5 +452,7 @@ conditions.csv - the blinding key: cohort, block, task, label (what participants
   map, checkpoint and n_modes.
 
 protocol_v<N>.yaml - every protocol version of the study as written.
+analysis.json - the comparisons the latest protocol version declares (its analysis: block), which
+  `teleop-study analyze` runs beside the per-task tables; absent when the protocol declares none.
 manifest.json - counts, the study seed, the schema revision and the SHA-256 of every file.
 """
