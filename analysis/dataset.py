@@ -1,7 +1,10 @@
 """Reading an export directory and turning it into long-format observations.
 
 An export directory (``teleop-study export``) holds ``trials.csv``, ``surveys.csv`` and the tick
-logs (``ticks.parquet``, a file or a directory of Parquet files). Only ``trials.csv`` is required.
+logs (``ticks.parquet``, a file or a directory of Parquet files), and ``instruments.json``: the
+definitions of the survey instruments the study used, which the surveys are scored with (an export
+written before that file existed is scored with the registered instruments). Only ``trials.csv`` is
+required.
 When tick logs are present, the tick-derived metrics (mode switches, time per mode, smoothness) are
 recomputed from them with :mod:`analysis.metrics`; otherwise they are read from ``trials.csv`` as
 they stand.
@@ -24,7 +27,7 @@ import pandas as pd
 
 from analysis.errors import AnalysisError
 from analysis.metrics import TICK_COLUMNS, TRIAL_KEYS, tick_metrics_by_trial
-from analysis.scoring import ScoredSurveys, score_surveys
+from analysis.scoring import REGISTERED, ScoredSurveys, SurveyInstrument, score_surveys, survey_catalogue
 
 TRIAL_ID_COLUMNS: tuple[str, ...] = ("study", "participant", "cohort", "task", "condition", "trial", "practice")
 #: The columns of ``trials.csv`` that the storage issue defines, then the extra smoothness columns.
@@ -54,6 +57,8 @@ class Export:
         trials: Every trial (practice included), typed: ``practice`` bool, ``success`` 0/1 float,
             metric columns float, keys as strings.
         surveys: Scored surveys (empty when there is no ``surveys.csv``).
+        instruments: The survey instruments they were scored with, by export name: those of the
+            export's ``instruments.json``, or the registered ones for an export without it.
         tick_trials: Number of trials whose tick-derived metrics were recomputed from tick logs.
         notes: What the loader noticed, for the report.
     """
@@ -61,6 +66,7 @@ class Export:
     directory: Path
     trials: pd.DataFrame
     surveys: ScoredSurveys
+    instruments: dict[str, SurveyInstrument] = field(default_factory=lambda: dict(REGISTERED))
     tick_trials: int = 0
     notes: list[str] = field(default_factory=list)
 
@@ -242,6 +248,23 @@ def _note_timing(trials: pd.DataFrame, notes: list[str]) -> None:
         )
 
 
+def read_instruments(directory: Path) -> dict[str, SurveyInstrument]:
+    """The survey instruments an export carries (``instruments.json``), by export name; the
+    registered ones for an export written before the file existed."""
+    import json
+
+    from server.errors import TeleopStudyError
+    from server.protocols.instruments import instruments_from_document
+
+    path = directory / "instruments.json"
+    if not path.exists():
+        return dict(REGISTERED)
+    try:
+        return survey_catalogue(instruments_from_document(json.loads(path.read_text(encoding="utf-8"))))
+    except (OSError, ValueError, TeleopStudyError) as exc:
+        raise AnalysisError(f"cannot read {path}: {exc}") from None
+
+
 def load_export(directory: str | Path) -> Export:
     """Read an export directory.
 
@@ -270,13 +293,15 @@ def load_export(directory: str | Path) -> Export:
             raw = pd.read_csv(surveys_path, dtype={c: str for c in ("study", "participant", "cohort", "task", "condition", "instrument", "item")})
         except pd.errors.EmptyDataError:
             raw = pd.DataFrame(columns=["study", "participant", "cohort", "task", "condition", "instrument", "item", "score"])
-        scored = score_surveys(raw)
+        instruments = read_instruments(directory)
+        scored = score_surveys(raw, instruments)
         for column in ("study", "participant", "cohort", "task", "condition"):
             scored.values[column] = _label(scored.values[column])
     else:
         notes.append("no surveys.csv; survey metrics are absent")
+        instruments = dict(REGISTERED)
         scored = ScoredSurveys(values=pd.DataFrame(columns=["study", "participant", "cohort", "task", "condition", "metric", "value"]))
-    return Export(directory=directory, trials=trials, surveys=scored, tick_trials=tick_trials, notes=notes)
+    return Export(directory=directory, trials=trials, surveys=scored, instruments=instruments, tick_trials=tick_trials, notes=notes)
 
 
 def outcome_categories(outcomes: pd.Series) -> list[str]:

@@ -32,7 +32,7 @@ from scipy import stats
 
 from analysis.dataset import outcome_categories
 from analysis.labels import metric_label
-from analysis.scoring import LIKERT5_ITEMS, LIKERT_ITEMS
+from analysis.scoring import REGISTERED
 
 CONFIDENCE = 0.99
 BAR_METRICS: tuple[str, ...] = ("duration_s", "success", "mode_switches", "competence.score", "nasa_tlx.raw", "nasa_tlx.weighted")
@@ -138,7 +138,7 @@ def likert_radar(observations: pd.DataFrame, tests: pd.DataFrame, conditions: Se
     present = sorted({m[len(prefix):] for m in observations["metric"] if str(m).startswith(prefix)})
     if not present:
         return []
-    canonical = LIKERT_ITEMS if instrument == "likert" else LIKERT5_ITEMS
+    canonical = REGISTERED[instrument].items
     items = [i for i in canonical if i in present] + [i for i in present if i not in canonical]
     significant = tests[tests["significant"]]
     starred = {m[len(prefix):] for m in significant["metric"] if str(m).startswith(prefix)}

@@ -1,10 +1,15 @@
-"""Display names and the order of metrics in tables, figures and the report."""
+"""Display names and the order of metrics in tables, figures and the report.
+
+Survey metrics take their labels, order and table section from the instrument definitions
+(:data:`analysis.scoring.REGISTERED`, built from :mod:`server.protocols.instruments`): an item's
+``metric_label``, then the instrument's composites, one section per instrument.
+"""
 
 from __future__ import annotations
 
 import re
 
-from analysis.scoring import COMPETENCE_ITEMS, LIKERT5_ITEMS, LIKERT_ITEMS, NASA_TLX_SUBSCALES
+from analysis.scoring import REGISTERED
 
 _TRIAL_LABELS: dict[str, str] = {
     "duration_s": "Time [s]",
@@ -20,35 +25,15 @@ _TRIAL_LABELS: dict[str, str] = {
     "joystick_sparc": "Joystick SPARC",
     "robot_sparc": "Robot SPARC",
 }
-_COMPETENCE_LABELS = {
-    "user_confidence": "User Confidence",
-    "task_completion": "Task Completion",
-    "robot_navigation": "Robot Navigation",
-    "user_autonomy": "User Autonomy",
-    "score": "Perceived Competence",
-}
-_TLX_LABELS = {
-    "mental": "Mental Demand",
-    "physical": "Physical Demand",
-    "temporal": "Temporal Demand",
-    "performance": "Performance",
-    "effort": "Effort",
-    "frustration": "Frustration",
-    "raw": "NASA-TLX (raw)",
-    "weighted": "NASA-TLX (weighted)",
-}
 _OUTCOME_LABELS = {"complete": "Complete", "just_missed_pour": "Just Missed Pour", "partial": "Partial", "failed": "Failed"}
 _MODE_TIME = re.compile(r"^mode_(\d+)_time_s$")
 
 #: Sections of the B.3-shaped table: (title, metric prefix); "" collects the trial metrics.
 SECTIONS: tuple[tuple[str, str], ...] = (
-    ("Perceived competence", "competence."),
-    ("Likert questionnaire", "likert."),
-    ("Likert questionnaire (5 items)", "likert5."),
-    ("NASA-TLX", "nasa_tlx."),
+    *((instrument.section, f"{name}.") for name, instrument in REGISTERED.items()),
     ("Trial metrics", ""),
 )
-SURVEY_PREFIXES = ("competence.", "likert.", "likert5.", "nasa_tlx.")
+SURVEY_PREFIXES = tuple(f"{name}." for name in REGISTERED)
 
 
 def _words(text: str) -> str:
@@ -62,10 +47,8 @@ def metric_label(metric: str) -> str:
     if m := _MODE_TIME.match(metric):
         return f"Mode {m.group(1)} Time Spent [s]"
     instrument, _, item = metric.partition(".")
-    if instrument == "competence":
-        return _COMPETENCE_LABELS.get(item, _words(item))
-    if instrument == "nasa_tlx":
-        return _TLX_LABELS.get(item, _words(item))
+    if instrument in REGISTERED:
+        return REGISTERED[instrument].labels.get(item, _words(item))
     if instrument == "outcome":
         return f"Outcome: {_OUTCOME_LABELS.get(item, _words(item))}"
     return _words(item or metric)
@@ -89,14 +72,8 @@ def metric_sort_key(metric: str) -> tuple:
     section = [title for title, _ in SECTIONS].index(section_of(metric))
     instrument, _, item = metric.partition(".")
     order: list[str]
-    if instrument == "competence":
-        order = [*COMPETENCE_ITEMS, "score"]
-    elif instrument == "likert":
-        order = list(LIKERT_ITEMS)
-    elif instrument == "likert5":
-        order = list(LIKERT5_ITEMS)
-    elif instrument == "nasa_tlx":
-        order = [*NASA_TLX_SUBSCALES, "raw", "weighted"]
+    if instrument in REGISTERED:
+        order = list(REGISTERED[instrument].labels)  # the items, then the composites
     else:
         item = metric
         head = ["duration_s", "mode_switches", "resets_involuntary", "resets_voluntary", "resets_total"]

@@ -1,113 +1,173 @@
-"""Survey scoring: item names, composites and the NASA-TLX weighting.
+"""Survey scoring: composites and the NASA-TLX weighting, from the instruments' definitions.
 
 ``surveys.csv`` holds one row per answered item with the columns ``study, participant, cohort, task,
-condition, instrument, item, score``. These are the item names the analysis expects for each
-instrument (the storage side writes exactly these):
+condition, instrument, item, score``. What each instrument's items are, their score range and
+which composites they yield comes from the instrument definitions
+(:mod:`server.protocols.instruments`): an export carries the ones its study used in
+``instruments.json`` and :func:`analysis.dataset.load_export` passes them here; an export written
+before that file existed is scored with the registered instruments. Instruments that share an
+export name (``nasa_tlx_raw`` and ``nasa_tlx_weighted`` as ``nasa_tlx``) are scored as one
+:class:`SurveyInstrument`. The registered ones are:
 
 ``competence`` (Table B.1, 1-7)
     ``user_confidence``, ``task_completion``, ``robot_navigation``, ``user_autonomy``.
-    Composite ``competence.score`` = mean of the four items.
+    Composite ``competence.score`` = mean of the four items (rule ``mean``).
 
-``likert`` (Table B.2, 1-7)
-    ``accuracy``, ``predictability``, ``recoverability``, ``adaptability``, ``control``,
-    ``intuitiveness``, ``reliability``, ``mapping``, ``precision``, ``naturalness``. Kept per item.
-
-``likert5`` (§4.1.2, 1-7)
-    ``intuitive``, ``precise``, ``smoothness``, ``undo``, ``control``. Kept per item.
+``likert`` (Table B.2, 1-7) and ``likert5`` (§4.1.2, 1-7)
+    Kept per item.
 
 ``nasa_tlx``
     Ratings ``mental``, ``physical``, ``temporal``, ``performance``, ``effort``, ``frustration``, each
     0-100 in steps of 5, stored as given (higher is more workload; ``performance`` is already on the
     TLX scale where 0 is "perfect" and 100 "failure"). Composite ``nasa_tlx.raw`` = mean of the six.
 
-    For the weighted TLX the 15 pairwise comparisons are items named ``pair:<a>|<b>`` with ``a`` and
-    ``b`` two different subscales; the score is **0 when the participant chose ``a``** (the first
-    name) as the larger contributor to workload and **1 when they chose ``b``**. The canonical
-    items (:func:`nasa_tlx_pair_items`) list ``a`` before ``b`` in the subscale order above, e.g.
-    ``pair:mental|physical``; the reverse order is read too, but each unordered pair may appear
-    once. The weight ``w_i`` of a subscale is the number of pairs in which it was chosen
-    (``Σ w_i = 15``), and ``nasa_tlx.weighted = Σ w_i r_i / 15``. It is computed only when all 15
-    pairs were answered; otherwise it is missing and the report says why.
+    For the weighted TLX (rule ``pair_weighted_mean``) the 15 pairwise comparisons are items named
+    ``pair:<a>|<b>`` with ``a`` and ``b`` two different subscales; the score is **0 when the
+    participant chose ``a``** (the first name) as the larger contributor to workload and **1 when
+    they chose ``b``**. The canonical items (:func:`nasa_tlx_pair_items`) list ``a`` before ``b`` in
+    the subscale order above, e.g. ``pair:mental|physical``; the reverse order is read too, but each
+    unordered pair may appear once. The weight ``w_i`` of a subscale is the number of pairs in which
+    it was chosen (``Σ w_i = 15``), and ``nasa_tlx.weighted = Σ w_i r_i / 15``. It is computed only
+    when all 15 pairs were answered; otherwise it is missing and the report says why.
 
 Every non-pair item becomes a metric named ``<instrument>.<item>``, with one value per participant per
-(task, condition). Items outside the lists above are kept as metrics too, and reported as unexpected.
+(task, condition). Items outside an instrument's list are kept as metrics too, and reported as
+unexpected.
 """
 
 from __future__ import annotations
 
 import itertools
 import math
-from collections.abc import Mapping
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
 import pandas as pd
 
 from analysis.errors import AnalysisError
+from server.protocols.instruments import INSTRUMENTS as REGISTERED_INSTRUMENTS
+from server.protocols.instruments import Composite, Instrument
 
-COMPETENCE_ITEMS: tuple[str, ...] = ("user_confidence", "task_completion", "robot_navigation", "user_autonomy")
-LIKERT_ITEMS: tuple[str, ...] = (
-    "accuracy",
-    "predictability",
-    "recoverability",
-    "adaptability",
-    "control",
-    "intuitiveness",
-    "reliability",
-    "mapping",
-    "precision",
-    "naturalness",
-)
-LIKERT5_ITEMS: tuple[str, ...] = ("intuitive", "precise", "smoothness", "undo", "control")
-NASA_TLX_SUBSCALES: tuple[str, ...] = ("mental", "physical", "temporal", "performance", "effort", "frustration")
 PAIR_PREFIX = "pair:"
 
-#: Expected items and the valid score range of each instrument.
-INSTRUMENTS: dict[str, tuple[tuple[str, ...], tuple[float, float]]] = {
-    "competence": (COMPETENCE_ITEMS, (1.0, 7.0)),
-    "likert": (LIKERT_ITEMS, (1.0, 7.0)),
-    "likert5": (LIKERT5_ITEMS, (1.0, 7.0)),
-    "nasa_tlx": (NASA_TLX_SUBSCALES, (0.0, 100.0)),
-}
+
+@dataclass(frozen=True)
+class SurveyInstrument:
+    """One instrument as ``surveys.csv`` names it, merged from the definitions that export under it.
+
+    Attributes:
+        name: The export name (``surveys.csv``'s ``instrument`` column).
+        items: Rated item names, in display order.
+        minimum: Lowest valid score of a rated item.
+        maximum: Highest valid score of a rated item.
+        composites: Composite scores, in table order (rules: ``mean``, ``pair_weighted_mean``).
+        item_noun: What the items are called in notes ("items", "subscales").
+        section: Heading of the instrument's section in the summary tables.
+        labels: Item and composite name -> label for tables and figures.
+        has_pairs: Whether pair items ``pair:<a>|<b>`` belong to it (weighted NASA-TLX).
+    """
+
+    name: str
+    items: tuple[str, ...]
+    minimum: float
+    maximum: float
+    composites: tuple[Composite, ...]
+    item_noun: str
+    section: str
+    labels: dict[str, str]
+    has_pairs: bool
+
+
+def survey_catalogue(instruments: Iterable[Instrument]) -> dict[str, SurveyInstrument]:
+    """Export name -> :class:`SurveyInstrument`, merging the definitions that share an export name
+    (their items and composites in first-seen order), in the order the names first appear."""
+    grouped: dict[str, list[Instrument]] = {}
+    for instrument in instruments:
+        grouped.setdefault(instrument.export_name, []).append(instrument)
+    catalogue: dict[str, SurveyInstrument] = {}
+    for name, members in grouped.items():
+        first = members[0]
+        items = {item.name: item for member in members for item in member.items}
+        composites = {c.name: c for member in members for c in member.composites}
+        labels = {**{n: item.metric_label for n, item in items.items()}, **{n: c.label for n, c in composites.items()}}
+        catalogue[name] = SurveyInstrument(
+            name=name,
+            items=tuple(items),
+            minimum=float(first.minimum),
+            maximum=float(first.maximum),
+            composites=tuple(composites.values()),
+            item_noun=first.item_noun,
+            section=first.section,
+            labels=labels,
+            has_pairs=any(member.pairs for member in members),
+        )
+    return catalogue
+
+
+#: The registered instruments, by export name: what exports without ``instruments.json`` are scored with.
+REGISTERED: dict[str, SurveyInstrument] = survey_catalogue(REGISTERED_INSTRUMENTS.get(n) for n in REGISTERED_INSTRUMENTS)
+
+COMPETENCE_ITEMS: tuple[str, ...] = REGISTERED["competence"].items
+LIKERT_ITEMS: tuple[str, ...] = REGISTERED["likert"].items
+LIKERT5_ITEMS: tuple[str, ...] = REGISTERED["likert5"].items
+NASA_TLX_SUBSCALES: tuple[str, ...] = REGISTERED["nasa_tlx"].items
 
 SURVEY_COLUMNS: tuple[str, ...] = ("study", "participant", "cohort", "task", "condition", "instrument", "item", "score")
 #: Columns that identify one participant's answers to one condition.
 RESPONSE_KEYS: tuple[str, ...] = ("study", "participant", "cohort", "task", "condition")
 
 
-def nasa_tlx_pair_item(a: str, b: str) -> str:
-    """The item name of the comparison between subscales ``a`` and ``b`` (score 0 = ``a`` chosen)."""
+_COUNT_WORDS = ("no", "one", "two", "three", "four", "five", "six", "seven", "eight", "nine", "ten", "eleven", "twelve")
+
+
+def _count(n: int) -> str:
+    return _COUNT_WORDS[n] if n < len(_COUNT_WORDS) else str(n)
+
+
+def _subscales(subscales: Sequence[str] | None) -> tuple[str, ...]:
+    return tuple(subscales) if subscales is not None else NASA_TLX_SUBSCALES
+
+
+def nasa_tlx_pair_item(a: str, b: str, *, subscales: Sequence[str] | None = None) -> str:
+    """The item name of the comparison between subscales ``a`` and ``b`` (score 0 = ``a`` chosen).
+
+    ``subscales`` defaults to the registered NASA-TLX's; the scorer passes the exported ones."""
+    known = _subscales(subscales)
     for name in (a, b):
-        if name not in NASA_TLX_SUBSCALES:
-            raise AnalysisError(f"unknown NASA-TLX subscale {name!r}; known: {', '.join(NASA_TLX_SUBSCALES)}")
+        if name not in known:
+            raise AnalysisError(f"unknown NASA-TLX subscale {name!r}; known: {', '.join(known)}")
     if a == b:
         raise AnalysisError(f"a NASA-TLX pair compares two different subscales, got {a!r} twice")
     return f"{PAIR_PREFIX}{a}|{b}"
 
 
-def nasa_tlx_pair_items() -> list[str]:
+def nasa_tlx_pair_items(*, subscales: Sequence[str] | None = None) -> list[str]:
     """The 15 canonical pair items, ``pair:mental|physical`` ... ``pair:effort|frustration``."""
-    return [nasa_tlx_pair_item(a, b) for a, b in itertools.combinations(NASA_TLX_SUBSCALES, 2)]
+    known = _subscales(subscales)
+    return [nasa_tlx_pair_item(a, b, subscales=known) for a, b in itertools.combinations(known, 2)]
 
 
-def parse_pair_item(item: str) -> tuple[str, str]:
+def parse_pair_item(item: str, *, subscales: Sequence[str] | None = None) -> tuple[str, str]:
     """``"pair:<a>|<b>"`` -> ``(a, b)``; anything else is an :class:`AnalysisError`."""
+    known = _subscales(subscales)
     body = item[len(PAIR_PREFIX) :] if item.startswith(PAIR_PREFIX) else None
     parts = body.split("|") if body is not None else []
     if len(parts) != 2:
         raise AnalysisError(
             f"NASA-TLX pair item {item!r} is malformed; expected 'pair:<a>|<b>' with a, b in "
-            f"{', '.join(NASA_TLX_SUBSCALES)} (e.g. {nasa_tlx_pair_item('mental', 'physical')!r})"
+            f"{', '.join(known)} (e.g. {nasa_tlx_pair_item(known[0], known[1], subscales=known)!r})"
         )
-    nasa_tlx_pair_item(parts[0], parts[1])  # validates the names
+    nasa_tlx_pair_item(parts[0], parts[1], subscales=known)  # validates the names
     return parts[0], parts[1]
 
 
-def nasa_tlx_weights(choices: Mapping[str, float]) -> dict[str, int]:
+def nasa_tlx_weights(choices: Mapping[str, float], *, subscales: Sequence[str] | None = None) -> dict[str, int]:
     """Subscale weights from the 15 pair choices.
 
     Args:
         choices: Pair item name (``pair:<a>|<b>``) -> score, 0 if ``a`` was chosen, 1 if ``b``.
+        subscales: The subscales; defaults to the registered NASA-TLX's.
 
     Returns:
         Subscale -> number of times it was chosen; the weights sum to 15.
@@ -115,10 +175,12 @@ def nasa_tlx_weights(choices: Mapping[str, float]) -> dict[str, int]:
     Raises:
         AnalysisError: A pair is missing, repeated, or scored other than 0 or 1.
     """
-    weights = dict.fromkeys(NASA_TLX_SUBSCALES, 0)
+    known = _subscales(subscales)
+    n_pairs = len(known) * (len(known) - 1) // 2
+    weights = dict.fromkeys(known, 0)
     seen: set[frozenset[str]] = set()
     for item, score in choices.items():
-        a, b = parse_pair_item(item)
+        a, b = parse_pair_item(item, subscales=known)
         pair = frozenset((a, b))
         if pair in seen:
             raise AnalysisError(f"NASA-TLX pair {a}|{b} is answered twice (as {item!r})")
@@ -126,27 +188,30 @@ def nasa_tlx_weights(choices: Mapping[str, float]) -> dict[str, int]:
         if score not in (0, 1):
             raise AnalysisError(f"NASA-TLX pair item {item!r} has score {score!r}; expected 0 ({a} chosen) or 1 ({b} chosen)")
         weights[b if score == 1 else a] += 1
-    missing = [f"{a}|{b}" for a, b in itertools.combinations(NASA_TLX_SUBSCALES, 2) if frozenset((a, b)) not in seen]
+    missing = [f"{a}|{b}" for a, b in itertools.combinations(known, 2) if frozenset((a, b)) not in seen]
     if missing:
-        raise AnalysisError(f"NASA-TLX weighting needs all 15 pairs; missing {len(missing)}: {', '.join(missing)}")
+        raise AnalysisError(f"NASA-TLX weighting needs all {n_pairs} pairs; missing {len(missing)}: {', '.join(missing)}")
     return weights
 
 
-def nasa_tlx_raw(ratings: Mapping[str, float]) -> float:
+def nasa_tlx_raw(ratings: Mapping[str, float], *, subscales: Sequence[str] | None = None) -> float:
     """Raw TLX: the mean of the six subscale ratings (0-100). Missing subscales are an error."""
-    missing = [name for name in NASA_TLX_SUBSCALES if name not in ratings or not math.isfinite(ratings[name])]
+    known = _subscales(subscales)
+    missing = [name for name in known if name not in ratings or not math.isfinite(ratings[name])]
     if missing:
-        raise AnalysisError(f"raw NASA-TLX needs all six subscales; missing {', '.join(missing)}")
-    return float(np.mean([ratings[name] for name in NASA_TLX_SUBSCALES]))
+        raise AnalysisError(f"raw NASA-TLX needs all {_count(len(known))} subscales; missing {', '.join(missing)}")
+    return float(np.mean([ratings[name] for name in known]))
 
 
-def nasa_tlx_weighted(ratings: Mapping[str, float], weights: Mapping[str, int]) -> float:
+def nasa_tlx_weighted(ratings: Mapping[str, float], weights: Mapping[str, int], *, subscales: Sequence[str] | None = None) -> float:
     """Weighted TLX: ``Σ w_i r_i / 15`` over the six subscales."""
-    nasa_tlx_raw(ratings)  # validates that all six are present
-    total = sum(weights.get(name, 0) for name in NASA_TLX_SUBSCALES)
-    if total != 15:
-        raise AnalysisError(f"NASA-TLX weights must sum to 15, got {total}")
-    return float(sum(weights[name] * ratings[name] for name in NASA_TLX_SUBSCALES) / 15.0)
+    known = _subscales(subscales)
+    n_pairs = len(known) * (len(known) - 1) // 2
+    nasa_tlx_raw(ratings, subscales=known)  # validates that all six are present
+    total = sum(weights.get(name, 0) for name in known)
+    if total != n_pairs:
+        raise AnalysisError(f"NASA-TLX weights must sum to {n_pairs}, got {total}")
+    return float(sum(weights[name] * ratings[name] for name in known) / float(n_pairs))
 
 
 @dataclass
@@ -169,12 +234,14 @@ def _summarise_keys(keys: list[tuple], limit: int = 3) -> str:
     return ", ".join(shown) + more
 
 
-def score_surveys(surveys: pd.DataFrame) -> ScoredSurveys:
+def score_surveys(surveys: pd.DataFrame, instruments: Mapping[str, SurveyInstrument] | None = None) -> ScoredSurveys:
     """Per-item metrics and composites for every participant and (task, condition).
 
     Args:
         surveys: The rows of ``surveys.csv`` (columns :data:`SURVEY_COLUMNS`); missing ``study``,
             ``cohort`` and ``task`` values are allowed.
+        instruments: The instruments to score with, by export name (:func:`survey_catalogue` of an
+            export's ``instruments.json``); defaults to the registered ones (:data:`REGISTERED`).
 
     Returns:
         :class:`ScoredSurveys`. Repeated answers to one item are averaged (and reported).
@@ -183,6 +250,7 @@ def score_surveys(surveys: pd.DataFrame) -> ScoredSurveys:
         AnalysisError: A column or instrument is unknown, a score is not a number, or a pair item is
             malformed.
     """
+    catalogue = REGISTERED if instruments is None else instruments
     missing = [column for column in SURVEY_COLUMNS if column not in surveys.columns]
     if missing:
         raise AnalysisError(f"surveys.csv lacks column(s) {', '.join(missing)}; expected {', '.join(SURVEY_COLUMNS)}")
@@ -190,20 +258,23 @@ def score_surveys(surveys: pd.DataFrame) -> ScoredSurveys:
     frame = surveys.loc[:, list(SURVEY_COLUMNS)].copy()
     frame["instrument"] = frame["instrument"].astype(str).str.strip()
     frame["item"] = frame["item"].astype(str).str.strip()
-    unknown = sorted(set(frame["instrument"]) - set(INSTRUMENTS))
+    unknown = sorted(set(frame["instrument"]) - set(catalogue))
     if unknown:
-        raise AnalysisError(f"unknown survey instrument(s) {', '.join(unknown)}; known: {', '.join(INSTRUMENTS)}")
+        raise AnalysisError(f"unknown survey instrument(s) {', '.join(unknown)}; known: {', '.join(catalogue)}")
     scores = pd.to_numeric(frame["score"], errors="coerce")
     bad = frame.loc[scores.isna() & frame["score"].notna(), "score"]
     if not bad.empty:
         raise AnalysisError(f"survey scores must be numbers; got {', '.join(map(repr, bad.unique()[:5]))}")
     frame["score"] = scores
     frame = frame.dropna(subset=["score"])
-    for pair_item in frame.loc[frame["item"].str.startswith(PAIR_PREFIX), "item"].unique():
-        parse_pair_item(pair_item)
-    misplaced = frame[frame["item"].str.startswith(PAIR_PREFIX) & (frame["instrument"] != "nasa_tlx")]
+    with_pairs = [name for name, instrument in catalogue.items() if instrument.has_pairs]
+    is_pair_row = frame["item"].str.startswith(PAIR_PREFIX)
+    misplaced = frame[is_pair_row & ~frame["instrument"].isin(with_pairs)]
+    for pair_item, owner in frame.loc[is_pair_row, ["item", "instrument"]].drop_duplicates("item").itertuples(index=False):
+        parse_pair_item(pair_item, subscales=catalogue[owner].items if owner in with_pairs else None)
     if not misplaced.empty:
-        raise AnalysisError(f"pair items belong to instrument nasa_tlx, found under {', '.join(misplaced['instrument'].unique())}")
+        owners = ", ".join(with_pairs) or "(none of the export's instruments)"
+        raise AnalysisError(f"pair items belong to instrument {owners}, found under {', '.join(misplaced['instrument'].unique())}")
 
     keys = list(RESPONSE_KEYS)
     for column in keys:
@@ -214,61 +285,67 @@ def score_surveys(surveys: pd.DataFrame) -> ScoredSurveys:
         warnings.append(f"{n} survey item(s) were answered more than once for the same participant and condition; their scores were averaged")
     answers = frame.groupby(keys + ["instrument", "item"], sort=False, dropna=False)["score"].mean().reset_index()
 
-    for instrument, (expected, (low, high)) in INSTRUMENTS.items():
-        rows = answers[(answers["instrument"] == instrument) & ~answers["item"].str.startswith(PAIR_PREFIX)]
+    for name, instrument in catalogue.items():
+        expected, low, high = instrument.items, instrument.minimum, instrument.maximum
+        rows = answers[(answers["instrument"] == name) & ~answers["item"].str.startswith(PAIR_PREFIX)]
         unexpected = sorted(set(rows["item"]) - set(expected))
         if unexpected:
-            warnings.append(f"{instrument}: unexpected item(s) {', '.join(unexpected)} (expected {', '.join(expected)}); kept as metrics")
+            warnings.append(f"{name}: unexpected item(s) {', '.join(unexpected)} (expected {', '.join(expected)}); kept as metrics")
         out_of_range = rows[(rows["score"] < low) | (rows["score"] > high)]
         if not out_of_range.empty:
-            warnings.append(f"{instrument}: {len(out_of_range)} score(s) outside [{low:g}, {high:g}]")
+            warnings.append(f"{name}: {len(out_of_range)} score(s) outside [{low:g}, {high:g}]")
 
     records: list[dict] = []
     is_pair = answers["item"].str.startswith(PAIR_PREFIX)
     for row in answers[~is_pair].itertuples(index=False):
         records.append({**{k: getattr(row, k) for k in keys}, "metric": f"{row.instrument}.{row.item}", "value": float(row.score)})
-
-    incomplete_competence: list[tuple] = []
-    for key, group in answers[answers["instrument"] == "competence"].groupby(keys, sort=False, dropna=False):
-        present = dict(zip(group["item"], group["score"]))
-        if all(item in present for item in COMPETENCE_ITEMS):
-            score = float(np.mean([present[item] for item in COMPETENCE_ITEMS]))
-        else:
-            incomplete_competence.append(key)
-            continue
-        records.append({**dict(zip(keys, key)), "metric": "competence.score", "value": score})
-    if incomplete_competence:
-        warnings.append(
-            f"competence.score is missing for {len(incomplete_competence)} response(s) without all four items "
-            f"({_summarise_keys(incomplete_competence)})"
-        )
-
-    incomplete_raw: list[tuple] = []
-    weighted_problems: list[str] = []
-    for key, group in answers[answers["instrument"] == "nasa_tlx"].groupby(keys, sort=False, dropna=False):
-        pairs = group["item"].str.startswith(PAIR_PREFIX)
-        ratings = dict(zip(group.loc[~pairs, "item"], group.loc[~pairs, "score"]))
-        try:
-            raw = nasa_tlx_raw(ratings)
-        except AnalysisError:
-            incomplete_raw.append(key)
-            continue
-        records.append({**dict(zip(keys, key)), "metric": "nasa_tlx.raw", "value": raw})
-        if not pairs.any():
-            continue
-        try:
-            weights = nasa_tlx_weights(dict(zip(group.loc[pairs, "item"], group.loc[pairs, "score"])))
-        except AnalysisError as exc:
-            weighted_problems.append(f"{'/'.join(str(part) for part in key[1:])}: {exc}")
-            continue
-        records.append({**dict(zip(keys, key)), "metric": "nasa_tlx.weighted", "value": nasa_tlx_weighted(ratings, weights)})
-    if incomplete_raw:
-        warnings.append(
-            f"nasa_tlx.raw is missing for {len(incomplete_raw)} response(s) without all six subscales ({_summarise_keys(incomplete_raw)})"
-        )
-    if weighted_problems:
-        shown = "; ".join(weighted_problems[:3]) + (f"; and {len(weighted_problems) - 3} more" if len(weighted_problems) > 3 else "")
-        warnings.append(f"nasa_tlx.weighted is missing for {len(weighted_problems)} response(s): {shown}")
+    for name, instrument in catalogue.items():
+        if instrument.composites:
+            records += _composites(answers[answers["instrument"] == name], instrument, keys, warnings)
 
     values = pd.DataFrame(records, columns=[*keys, "metric", "value"])
     return ScoredSurveys(values=values, warnings=warnings)
+
+
+def _composites(answers: pd.DataFrame, instrument: SurveyInstrument, keys: list[str], warnings: list[str]) -> list[dict]:
+    """The composite records of one instrument's responses, by each composite's rule; what could not
+    be scored goes to ``warnings``, one line per composite."""
+    records: list[dict] = []
+    incomplete: dict[str, list[tuple]] = {c.name: [] for c in instrument.composites}
+    problems: dict[str, list[str]] = {c.name: [] for c in instrument.composites}
+    for key, group in answers.groupby(keys, sort=False, dropna=False):
+        pairs = group["item"].str.startswith(PAIR_PREFIX)
+        ratings = dict(zip(group.loc[~pairs, "item"], group.loc[~pairs, "score"]))
+        complete = all(item in ratings for item in instrument.items)
+        for composite in instrument.composites:
+            if composite.rule == "mean":
+                if not complete:
+                    incomplete[composite.name].append(key)
+                    continue
+                value = float(np.mean([ratings[item] for item in instrument.items]))
+            elif composite.rule == "pair_weighted_mean":
+                if not complete or not pairs.any():
+                    continue  # an incomplete response is reported by the mean; no pairs, no weighting
+                try:
+                    choices = dict(zip(group.loc[pairs, "item"], group.loc[pairs, "score"]))
+                    weights = nasa_tlx_weights(choices, subscales=instrument.items)
+                except AnalysisError as exc:
+                    problems[composite.name].append(f"{'/'.join(str(part) for part in key[1:])}: {exc}")
+                    continue
+                value = nasa_tlx_weighted(ratings, weights, subscales=instrument.items)
+            else:
+                raise AnalysisError(
+                    f"instrument {instrument.name!r} asks for composite rule {composite.rule!r}; known: mean, pair_weighted_mean"
+                )
+            records.append({**dict(zip(keys, key)), "metric": f"{instrument.name}.{composite.name}", "value": value})
+    for composite in instrument.composites:
+        metric = f"{instrument.name}.{composite.name}"
+        if missed := incomplete[composite.name]:
+            warnings.append(
+                f"{metric} is missing for {len(missed)} response(s) without all {_count(len(instrument.items))} "
+                f"{instrument.item_noun} ({_summarise_keys(missed)})"
+            )
+        if found := problems[composite.name]:
+            shown = "; ".join(found[:3]) + (f"; and {len(found) - 3} more" if len(found) > 3 else "")
+            warnings.append(f"{metric} is missing for {len(found)} response(s): {shown}")
+    return records

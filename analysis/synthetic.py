@@ -1,7 +1,7 @@
 """A synthetic export directory, for demonstrations and tests of the analysis.
 
-:func:`write_synthetic_export` writes ``trials.csv``, ``surveys.csv`` and ``ticks.parquet`` in the
-export format, for a made-up within-subject study: every participant uses every condition on every
+:func:`write_synthetic_export` writes ``trials.csv``, ``surveys.csv``, ``instruments.json`` and
+``ticks.parquet`` in the export format, for a made-up within-subject study: every participant uses every condition on every
 task. The values are random but seeded, with built-in differences between conditions (the first
 condition is fastest and most successful, the last slowest with the most mode switches), so a run of
 ``teleop-study analyze`` on it has something to find. The tick-derived columns of ``trials.csv`` are
@@ -12,6 +12,7 @@ exporter does. Nothing here is study data.
 from __future__ import annotations
 
 import itertools
+import json
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -21,6 +22,7 @@ import pandas as pd
 from analysis.dataset import OUTCOMES, TRIAL_COLUMNS
 from analysis.metrics import trial_metrics_from_ticks
 from analysis.scoring import COMPETENCE_ITEMS, LIKERT_ITEMS, NASA_TLX_SUBSCALES, nasa_tlx_pair_item
+from server.protocols.instruments import instruments_document
 
 DEFAULT_CONDITIONS: tuple[str, ...] = ("dpc", "cartesian_ms", "pca")
 DEFAULT_TASKS: tuple[str, ...] = ("shelf", "pour")
@@ -149,6 +151,8 @@ def write_synthetic_export(
     extra = [c for c in trials.columns if c not in TRIAL_COLUMNS]
     trials.loc[:, [*TRIAL_COLUMNS, *extra]].to_csv(out / "trials.csv", index=False)
     pd.DataFrame(survey_rows).to_csv(out / "surveys.csv", index=False)
+    document = instruments_document(["competence", "likert", "nasa_tlx_weighted"])  # what the rows above answer
+    (out / "instruments.json").write_text(json.dumps(document, indent=2) + "\n", encoding="utf-8")
     if with_ticks:
         pd.concat(tick_frames, ignore_index=True).to_parquet(out / "ticks.parquet", index=False)
     return out

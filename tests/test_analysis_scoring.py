@@ -120,3 +120,24 @@ def test_unexpected_items_are_kept_and_reported_and_duplicates_averaged():
     assert _metric(scored.values, "P01", "competence.user_confidence") == 5
     assert any("likert: unexpected item(s) fun" in w for w in scored.warnings)
     assert any("answered more than once" in w for w in scored.warnings)
+
+
+def test_scoring_follows_the_definitions_it_is_given():
+    """What an export's instruments.json defines is all the scorer needs: here an instrument the
+    registry does not know, with a mean composite."""
+    from analysis.scoring import survey_catalogue
+    from server.protocols.instruments import Composite, Instrument, Item
+
+    sus = Instrument(
+        name="sus", export_name="sus", title="Usability", minimum=1, maximum=5, step=1, page="likert",
+        section="SUS", composites=(Composite("score", "mean", "SUS"),),
+        items=tuple(Item(f"q{k}", f"Question {k}", "No", "Yes", f"Q{k}") for k in (1, 2, 3)),
+    )
+    base = {"study": "s", "participant": "P1", "cohort": "main", "task": "pour", "condition": "a"}
+    rows = pd.DataFrame([{**base, "instrument": "sus", "item": f"q{k}", "score": k} for k in (1, 2, 3)])
+    scored = score_surveys(rows, survey_catalogue([sus]))
+    assert dict(zip(scored.values["metric"], scored.values["value"])) == {"sus.q1": 1.0, "sus.q2": 2.0, "sus.q3": 3.0, "sus.score": 2.0}
+    scored = score_surveys(rows.iloc[:2], survey_catalogue([sus]))
+    assert scored.warnings == ["sus.score is missing for 1 response(s) without all three items (P1/main/pour/a)"]
+    with pytest.raises(AnalysisError, match="unknown survey instrument\\(s\\) sus; known: competence, likert, likert5, nasa_tlx"):
+        score_surveys(rows)  # the registered instruments do not include it

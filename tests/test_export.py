@@ -56,8 +56,8 @@ def test_export_writes_every_file(exported):
     out = exported["out"]
     names = sorted(p.name for p in out.iterdir())
     assert names == sorted([
-        "README", "conditions.csv", "events.csv", "interrupted_trials.csv", "manifest.json", "protocol_v1.yaml",
-        "surveys.csv", "ticks.parquet", "trials.csv",
+        "README", "conditions.csv", "events.csv", "instruments.json", "interrupted_trials.csv", "manifest.json",
+        "protocol_v1.yaml", "surveys.csv", "ticks.parquet", "trials.csv",
     ])
     manifest = json.loads((out / "manifest.json").read_text())
     assert (manifest["participants"], manifest["withdrawn_excluded"], manifest["trials"]) == (4, 1, 12)
@@ -125,6 +125,32 @@ def test_surveys_csv(exported):
     tlx = [r["item"] for r in p1 if r["instrument"] == "nasa_tlx"][:6]
     assert tlx == ["mental", "physical", "temporal", "performance", "effort", "frustration"]
     assert all(r["task"] == "pick_place" for r in rows)
+
+
+def test_instruments_json_carries_the_scheduled_instruments(exported):
+    from server.protocols.instruments import get_instrument, instruments_from_document
+
+    document = json.loads((exported["out"] / "instruments.json").read_text())
+    assert document["format"] == 1
+    instruments = instruments_from_document(document)
+    rows = read_csv(exported["out"] / "surveys.csv")
+    assert {i.export_name for i in instruments} == {r["instrument"] for r in rows}
+    assert instruments == [get_instrument(i.name) for i in instruments]  # the registered definitions, whole
+
+
+def test_analysis_scores_the_same_with_or_without_instruments_json(exported, tmp_path):
+    """An export written before instruments.json existed is scored with the registered instruments."""
+    import shutil
+
+    from analysis.dataset import load_export
+
+    old = tmp_path / "old_export"
+    shutil.copytree(exported["out"], old)
+    (old / "instruments.json").unlink()
+    with_file, without = load_export(exported["out"]), load_export(old)
+    pd.testing.assert_frame_equal(with_file.surveys.values, without.surveys.values)
+    assert with_file.surveys.warnings == without.surveys.warnings
+    assert {"competence.score", "nasa_tlx.raw"} <= set(with_file.surveys.values["metric"])
 
 
 def test_ticks_parquet(exported):

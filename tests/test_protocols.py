@@ -483,7 +483,7 @@ def test_instrument_item_names():
     weighted = get_instrument("nasa_tlx_weighted").item_names
     assert weighted[:6] == ["mental", "physical", "temporal", "performance", "effort", "frustration"]
     assert len(weighted) == 21 and weighted[6] == "pair:mental|physical" and weighted[-1] == "pair:effort|frustration"
-    assert {i.export_name for i in INSTRUMENTS.values()} == {"competence", "likert", "likert5", "nasa_tlx"}
+    assert {get_instrument(name).export_name for name in INSTRUMENTS} == {"competence", "likert", "likert5", "nasa_tlx"}
 
 
 def test_item_names_match_the_analysis():

@@ -4,8 +4,8 @@ The rule, for the survey after a condition (or after a block, over the whole blo
 
 1. Its *performance* ``p`` in [0, 1] over the trials it just ran with that condition is
    ``0.6 × success rate + 0.4 × (1 − mean duration / time limit)``.
-2. Every rated item where a higher score is better (competence, Likert) answers
-   ``minimum + p × (maximum − minimum)``; NASA-TLX subscales, where a higher score is worse
+2. Every rated item where a higher score is better (the instrument's ``high_is_good``: competence,
+   Likert) answers ``minimum + p × (maximum − minimum)``; NASA-TLX subscales, where a higher score is worse
    (more workload, or for ``performance`` more failure), answer ``maximum − p × (maximum − minimum)``.
 3. Seeded Gaussian noise with a standard deviation of a tenth of the scale is added, and the answer
    is rounded to the instrument's step and clipped to its range.
@@ -53,7 +53,7 @@ def synthesize_answers(
     """Every answer of ``instrument`` (rated items and, if weighted, the pairs) by the rule above."""
     p = performance(trials)
     span = instrument.maximum - instrument.minimum
-    workload = instrument.export_name == "nasa_tlx"
+    workload = not instrument.high_is_good
     answers: dict[str, float] = {}
     for item in instrument.items:
         centre = instrument.maximum - p * span if workload else instrument.minimum + p * span

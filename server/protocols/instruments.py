@@ -1,4 +1,16 @@
-"""The survey instruments a protocol can schedule, with their item names, texts and scales.
+"""The survey instruments a protocol can schedule: one registry entry per instrument, carrying
+everything the platform and the analysis need.
+
+An :class:`Instrument` holds its items (question texts, anchors, labels), its scale, the layout of
+the survey page that renders it (``page``), its composite scores (``composites``, computed by
+:mod:`analysis.scoring`) and its labels for tables and figures (``section``, each item's
+``metric_label``, each composite's ``label``). Every export writes the instruments its study
+schedules to ``instruments.json`` (:func:`instruments_document`), and the analysis scores from
+those (:func:`instruments_from_document`), so it keeps no copy of its own.
+
+Adding an instrument is this one file: define it below and add it to the tuple registered with
+``INSTRUMENTS.add``. Protocols may then name it, and ``tests/test_instrument_contract.py`` checks it
+(definition, export round trip, scoring, labels, page) as it checks every entry.
 
 Item names are what ``surveys.csv`` carries in its ``item`` column and what a survey submission must
 answer, every item required:
@@ -21,17 +33,15 @@ A protocol names ``nasa_tlx_raw`` or ``nasa_tlx_weighted``; both are exported as
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import math
+from collections.abc import Iterable
 from dataclasses import dataclass
-from typing import Literal
+from typing import Any, Literal
 
 from server.errors import TeleopStudyError
-
-#: What a protocol may schedule.
-InstrumentName = Literal["competence", "likert", "likert5", "nasa_tlx_raw", "nasa_tlx_weighted"]
-#: What the export's ``instrument`` column holds.
-ExportInstrument = Literal["competence", "likert", "likert5", "nasa_tlx"]
+from server.registry import Registry
 
 
 class SurveyAnswerError(TeleopStudyError, ValueError):
@@ -47,7 +57,9 @@ class Item:
         text: The question shown to the participant.
         low: Anchor of the lowest score.
         high: Anchor of the highest score.
-        label: Short label used in the thesis's tables.
+        label: Short label (the slider's accessible name; the thesis's short item label).
+        metric_label: The item's name in analysis tables and figures; defaults to ``label``.
+        choice_label: How a weighted NASA-TLX pair choice names this subscale; defaults to ``label``.
     """
 
     name: str
@@ -55,31 +67,85 @@ class Item:
     low: str
     high: str
     label: str
+    metric_label: str = ""
+    choice_label: str = ""
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "metric_label", self.metric_label or self.label)
+        object.__setattr__(self, "choice_label", self.choice_label or self.label)
+
+
+#: How a composite is computed from one response (implemented by :mod:`analysis.scoring`):
+#: ``mean`` of every rated item (missing unless all were answered), or ``pair_weighted_mean``,
+#: the weighted NASA-TLX ``Σ w_i r_i / 15`` with ``w_i`` counted from the pair choices (computed
+#: only for responses that answered pairs).
+CompositeRule = Literal["mean", "pair_weighted_mean"]
+
+
+@dataclass(frozen=True)
+class Composite:
+    """A score computed from a whole response; the analysis names it ``<export_name>.<name>``.
+
+    Attributes:
+        name: ``score``, ``raw``, ``weighted``...
+        rule: How it is computed (:data:`CompositeRule`).
+        label: Its name in analysis tables and figures.
+    """
+
+    name: str
+    rule: CompositeRule
+    label: str
 
 
 @dataclass(frozen=True)
 class Instrument:
-    """A questionnaire: its items and their common scale.
+    """A questionnaire: its items, scale, page, scoring and labels.
 
     Attributes:
         name: The protocol's instrument name.
-        export_name: The name in ``surveys.csv``.
+        export_name: The name in ``surveys.csv`` (two instruments may share one, as the raw and the
+            weighted NASA-TLX do; they are then scored as one).
         title: Heading shown to the participant.
         items: Rated items, in display order.
         minimum: Lowest allowed score.
         maximum: Highest allowed score.
         step: Scores must be ``minimum + k * step``.
+        page: The layout of ``survey.html`` that renders it: ``likert`` (a row of radio buttons per
+            item) or ``tlx`` (a 0-100 slider per item, then the pair choices).
+        section: Heading of its section in the analysis's summary tables.
+        composites: Scores computed from a whole response, in table order after the items.
+        item_noun: What its items are called in the analysis's notes ("items", "subscales").
+        high_is_good: Whether a higher score means a better experience (false for workload); a
+            simulated participant answers by it.
         pairs: For weighted NASA-TLX, the 15 subscale pairs ``(a, b)`` to choose between.
     """
 
-    name: InstrumentName
-    export_name: ExportInstrument
+    name: str
+    export_name: str
     title: str
     items: tuple[Item, ...]
     minimum: int
     maximum: int
     step: int
+    page: Literal["likert", "tlx"]
+    section: str
+    composites: tuple[Composite, ...] = ()
+    item_noun: str = "items"
+    high_is_good: bool = True
     pairs: tuple[tuple[str, str], ...] = ()
+
+    def to_dict(self) -> dict[str, Any]:
+        """The JSON-ready definition an export carries (:func:`instruments_document`)."""
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> Instrument:
+        """Rebuild an instrument from :meth:`to_dict` (lists become tuples)."""
+        fields = dict(data)
+        fields["items"] = tuple(Item(**item) for item in fields.get("items", ()))
+        fields["composites"] = tuple(Composite(**c) for c in fields.get("composites", ()))
+        fields["pairs"] = tuple(tuple(pair) for pair in fields.get("pairs", ()))
+        return cls(**fields)
 
     @property
     def item_names(self) -> list[str]:
@@ -129,6 +195,8 @@ def pair_item_name(first: str, second: str) -> str:
 
 _AGREE = ("Strongly disagree", "Strongly agree")
 
+INSTRUMENTS: Registry[Instrument] = Registry("instrument")
+
 COMPETENCE = Instrument(
     name="competence",
     export_name="competence",
@@ -136,6 +204,9 @@ COMPETENCE = Instrument(
     minimum=1,
     maximum=7,
     step=1,
+    page="likert",
+    section="Perceived competence",
+    composites=(Composite("score", "mean", "Perceived Competence"),),
     items=(
         Item("user_confidence", "I feel confident in my ability to use the teleoperation mapping function.",
              "Not at all true", "Very true", "User Confidence"),
@@ -155,6 +226,8 @@ LIKERT = Instrument(
     minimum=1,
     maximum=7,
     step=1,
+    page="likert",
+    section="Likert questionnaire",
     items=(
         Item("accuracy", "The robot went where I wanted it to go most of the time.", *_AGREE, "Accuracy"),
         Item("predictability", "I found the robot's behavior was predictable.", *_AGREE, "Predictability"),
@@ -181,6 +254,8 @@ LIKERT5 = Instrument(
     minimum=1,
     maximum=7,
     step=1,
+    page="likert",
+    section="Likert questionnaire (5 items)",
     items=(
         Item("intuitive", "How intuitive was the robot to control?", "Not at all", "Very", "Intuitive"),
         Item("precise", "How precise were the commands with this interface?", "Not at all", "Very", "Precise"),
@@ -191,11 +266,12 @@ LIKERT5 = Instrument(
 )
 
 _TLX_ITEMS = (
-    Item("mental", "Mental demand: how mentally demanding was the task?", "Very low", "Very high", "Mental"),
+    Item("mental", "Mental demand: how mentally demanding was the task?", "Very low", "Very high", "Mental",
+         metric_label="Mental Demand", choice_label="Mental demand"),
     Item("physical", "Physical demand: how physically demanding was the task?", "Very low", "Very high",
-         "Physical"),
+         "Physical", metric_label="Physical Demand", choice_label="Physical demand"),
     Item("temporal", "Temporal demand: how hurried or rushed was the pace of the task?", "Very low",
-         "Very high", "Temporal"),
+         "Very high", "Temporal", metric_label="Temporal Demand", choice_label="Temporal demand"),
     Item("performance", "Performance: how successful were you in accomplishing what you were asked to do?",
          "Perfect", "Failure", "Performance"),
     Item("effort", "Effort: how hard did you have to work to accomplish your level of performance?",
@@ -206,26 +282,53 @@ _TLX_ITEMS = (
 TLX_SUBSCALES: tuple[str, ...] = tuple(item.name for item in _TLX_ITEMS)
 TLX_PAIRS: tuple[tuple[str, str], ...] = tuple(itertools.combinations(TLX_SUBSCALES, 2))
 
-NASA_TLX_RAW = Instrument(
-    name="nasa_tlx_raw", export_name="nasa_tlx", title="Workload (NASA-TLX)",
-    minimum=0, maximum=100, step=5, items=_TLX_ITEMS,
+_TLX = dict(
+    export_name="nasa_tlx", title="Workload (NASA-TLX)", minimum=0, maximum=100, step=5, items=_TLX_ITEMS,
+    page="tlx", section="NASA-TLX", item_noun="subscales", high_is_good=False,
 )
+_TLX_RAW_SCORE = Composite("raw", "mean", "NASA-TLX (raw)")
+NASA_TLX_RAW = Instrument(name="nasa_tlx_raw", composites=(_TLX_RAW_SCORE,), **_TLX)
 NASA_TLX_WEIGHTED = Instrument(
-    name="nasa_tlx_weighted", export_name="nasa_tlx", title="Workload (NASA-TLX)",
-    minimum=0, maximum=100, step=5, items=_TLX_ITEMS, pairs=TLX_PAIRS,
+    name="nasa_tlx_weighted", pairs=TLX_PAIRS,
+    composites=(_TLX_RAW_SCORE, Composite("weighted", "pair_weighted_mean", "NASA-TLX (weighted)")), **_TLX,
 )
 
-INSTRUMENTS: dict[str, Instrument] = {
-    instrument.name: instrument
-    for instrument in (COMPETENCE, LIKERT, LIKERT5, NASA_TLX_RAW, NASA_TLX_WEIGHTED)
-}
+for _instrument in (COMPETENCE, LIKERT, LIKERT5, NASA_TLX_RAW, NASA_TLX_WEIGHTED):
+    INSTRUMENTS.add(_instrument.name, _instrument)
+
+#: What a protocol may schedule: the registered names (a ``Literal``, so pydantic lists them).
+InstrumentName = Literal[tuple(INSTRUMENTS.names())]  # type: ignore[valid-type]
 
 
 def get_instrument(name: str) -> Instrument:
     """The instrument called ``name``; an unknown name lists the known ones."""
-    try:
-        return INSTRUMENTS[name]
-    except KeyError:
-        from server.errors import UnknownNameError
+    return INSTRUMENTS.get(name)
 
-        raise UnknownNameError("instrument", name, INSTRUMENTS) from None
+
+#: Format version of ``instruments.json``.
+INSTRUMENTS_FORMAT = 1
+
+
+def instruments_document(names: Iterable[str]) -> dict[str, Any]:
+    """The ``instruments.json`` an export writes: the named instruments' definitions, by name.
+
+    ``{"format": 1, "instruments": [<Instrument.to_dict()>, ...]}``, in registry (name) order.
+    """
+    wanted = set(names)
+    return {
+        "format": INSTRUMENTS_FORMAT,
+        "instruments": [INSTRUMENTS.get(name).to_dict() for name in INSTRUMENTS.names() if name in wanted],
+    }
+
+
+def instruments_from_document(document: dict[str, Any]) -> list[Instrument]:
+    """The instruments of an ``instruments.json`` (see :func:`instruments_document`)."""
+    if not isinstance(document, dict) or document.get("format") != INSTRUMENTS_FORMAT:
+        found = document.get("format") if isinstance(document, dict) else type(document).__name__
+        raise TeleopStudyError(
+            f"instruments.json must be a mapping with format {INSTRUMENTS_FORMAT}, got format {found!r}"
+        )
+    try:
+        return [Instrument.from_dict(entry) for entry in document.get("instruments", [])]
+    except TypeError as exc:
+        raise TeleopStudyError(f"instruments.json holds a malformed instrument: {exc}") from None

@@ -9,6 +9,9 @@
 * ``interrupted_trials.csv``: trial attempts cut off by a crash or a closed tab (repeated later);
 * ``conditions.csv``: the label-to-condition key (analysts are unblinded);
 * ``protocol_v<N>.yaml``: each protocol version as written;
+* ``instruments.json``: the definitions of the survey instruments the study schedules (items,
+  scales, composites and labels; :func:`server.protocols.instruments.instruments_document`), which
+  the analysis scores ``surveys.csv`` with;
 * ``README``: what every column means; ``manifest.json``: counts, hashes and provenance.
 
 Participants appear only under their pseudonymous codes (``P0001``); link tokens, identities
@@ -37,7 +40,7 @@ from sqlalchemy import select
 from sqlalchemy.orm import Session
 
 from server.errors import TeleopStudyError
-from server.protocols.instruments import get_instrument
+from server.protocols.instruments import get_instrument, instruments_document
 from server.services import audit
 from server.services._tx import committing
 from server.services.studies import blinding_key, version_protocol
@@ -188,15 +191,23 @@ def export_study(db: Session, study: Study, out_dir: str | Path, *, actor: str) 
     versions = list(db.scalars(select(ProtocolVersion).where(ProtocolVersion.study_id == study.id).order_by(ProtocolVersion.version)))
     condition_rows = []
     seen = set()
+    instruments: set[str] = set()
     for version in versions:
         (out / f"protocol_v{version.version}.yaml").write_text(version.source, encoding="utf-8")
-        for entry in blinding_key(version_protocol(version)):
+        protocol = version_protocol(version)
+        instruments.update(
+            name for design in protocol.designs() for block in design.blocks if block.surveys is not None
+            for name in block.surveys.instruments
+        )
+        for entry in blinding_key(protocol):
             row = {name: getattr(entry, name) for name in CONDITION_COLUMNS}
             marker = tuple(row.values())
             if marker not in seen:
                 seen.add(marker)
                 condition_rows.append(row)
     _write_csv(out / "conditions.csv", CONDITION_COLUMNS, condition_rows)
+    document = instruments_document(instruments)
+    (out / "instruments.json").write_text(json.dumps(document, indent=2) + "\n", encoding="utf-8")
     (out / "README").write_text(_readme(study, mode_columns), encoding="utf-8")
 
     for path in sorted(out.iterdir()):
@@ -447,5 +458,9 @@ conditions.csv - the blinding key: cohort, block, task, label (what participants
   map, checkpoint and n_modes.
 
 protocol_v<N>.yaml - every protocol version of the study as written.
+instruments.json - the survey instruments the study schedules, as the analysis scores them:
+  {{"format": 1, "instruments": [...]}}, each with its name, export_name (the instrument column of
+  surveys.csv), items (name, question text, anchors, labels), scale (minimum, maximum, step),
+  pairs (weighted NASA-TLX) and composites (name, rule, label).
 manifest.json - counts, the study seed, the schema revision and the SHA-256 of every file.
 """

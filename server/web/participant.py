@@ -37,7 +37,6 @@ from server.live.manager import SessionLimitError
 from server.live.proxy import relay_viewer, viewer_html
 from server.control.loop import Command
 from server.protocols import SurveyAnswerError, get_instrument
-from server.protocols.instruments import TLX_SUBSCALES
 from server.services import runs
 from server.services.errors import ConflictError, NotFoundError
 from server.sim.tasks import get_task
@@ -161,20 +160,18 @@ def _render_trial(view: flow.ParticipantView, token: str) -> Response:
 def _render_survey(view: flow.ParticipantView, token: str, *, values=None, errors=(), missing=(), status_code=200):
     step = view.step
     instrument = get_instrument(step.instrument)
-    titles = {item.name: item.label + " demand" if item.name in ("mental", "physical", "temporal") else item.label
-              for item in instrument.items}
     return render(
         "survey.html",
         status_code=status_code,
         instrument=instrument,
-        kind="tlx" if instrument.name.startswith("nasa_tlx") else "likert",
+        kind=instrument.page,
         label=step.label or "",
         step_key=step.key,
         idempotency_key=flow.new_idempotency_key(),
         values=dict(values or {}),
         errors=list(errors),
         missing=set(missing),
-        subscale_titles={name: titles.get(name, name) for name in TLX_SUBSCALES},
+        subscale_titles={item.name: item.choice_label for item in instrument.items},
         **_common(view, token),
     )
 
