@@ -12,7 +12,10 @@ An action map turns the participant's 2-axis input into joint velocities (thesis
 
 Every map is a registered subclass with a config dataclass (``config_class``). ``claims`` lists the
 properties its design guarantees (``"zero_drift"``: f(x, 0) = 0; ``"odd"``: f(x, -a) = -f(x, a);
-``"linear"``: f is linear in a), which the contract tests and ``teleop-study verify`` check.
+``"linear"``: f is linear in a), which the contract tests and ``teleop-study verify`` check. A map
+that runs on trained weights sets ``requires_checkpoint`` (so a protocol condition must name a
+checkpoint) and ``tiny_config``, a small network and fast schedule that the training and checkpoint
+contract tests train it with; the engineered maps set neither.
 
 Lifecycle: construct with a robot name (and optionally a config), call :meth:`reset` at the start of
 every episode (maps with history, such as DPC's sign guard, clear it), then :meth:`velocity` once
@@ -47,6 +50,11 @@ class ActionMap(abc.ABC):
     name: ClassVar[str] = ""
     config_class: ClassVar[type[ActionMapConfig]] = ActionMapConfig
     claims: ClassVar[frozenset[str]] = frozenset()
+    #: Whether the map runs on trained weights, so that a study condition must name a checkpoint.
+    requires_checkpoint: ClassVar[bool] = False
+    #: For a map that requires a checkpoint: config fields of a tiny network and fast schedule, for
+    #: tests and smoke runs (the defaults stay the thesis's).
+    tiny_config: ClassVar[dict[str, Any] | None] = None
 
     def __init__(self, robot: str, config: ActionMapConfig | dict[str, Any] | None = None) -> None:
         self.robot = robot
@@ -123,3 +131,8 @@ def make_action_map(
 
 def action_map_names() -> list[str]:
     return ACTION_MAPS.names()
+
+
+def trained_map_names() -> list[str]:
+    """The registered maps that run on trained weights (``requires_checkpoint``), sorted."""
+    return [name for name in ACTION_MAPS.names() if ACTION_MAPS.get(name).requires_checkpoint]

@@ -1,7 +1,9 @@
 """Contract tests over every registered action map on every registered robot.
 
 Every map: shapes and finiteness, determinism, a mode count with labels, and the properties its
-design claims (``zero_drift``, ``odd``, ``linear``), checked at seeded random states.
+design claims (``zero_drift``, ``odd``, ``linear``), checked at seeded random states. Every map's
+registry entry says whether it runs on a checkpoint; every one that does trains on its
+``tiny_config`` and round-trips a checkpoint.
 """
 
 from __future__ import annotations
@@ -9,8 +11,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from models import action_map_names, make_action_map
-from models.base import ActionMap
+from models import ACTION_MAPS, action_map_names, make_action_map
+from models.base import ActionMap, trained_map_names
 from server.errors import ConfigError
 from server.sim.kinematics import robot_info
 from server.sim.robots import robot_names
@@ -166,3 +168,45 @@ def test_a_map_without_history_answers_the_same_whatever_came_before(name, robot
     for state, action in zip(states[1:], actions[1:]):
         action_map.velocity(state, action, action_map.n_modes - 1)
     np.testing.assert_array_equal(action_map.velocity(states[0], actions[0], 0), first)
+
+
+# -- the registry entry: what the protocols, the training and the checkpoints read off each map ------
+
+
+@pytest.mark.parametrize("name", action_map_names())
+def test_registry_entry_says_whether_the_map_needs_a_checkpoint(name):
+    from models.learned import LearnedActionMap
+    from server.protocols import registered_names
+
+    cls = ACTION_MAPS.get(name)
+    assert isinstance(cls.requires_checkpoint, bool)
+    assert cls.requires_checkpoint == issubclass(cls, LearnedActionMap), "learned maps, and only they, run on weights"
+    assert registered_names().maps[name].needs_checkpoint is cls.requires_checkpoint
+    if cls.requires_checkpoint:
+        assert isinstance(cls.tiny_config, dict), f"{name} needs a tiny_config for the training contract tests"
+        cls.config_class(**cls.tiny_config)  # valid fields and values
+    else:
+        assert cls.tiny_config is None
+
+
+@pytest.fixture(scope="module")
+def tiny_demos():
+    from models.learned.synthetic import synthetic_demo_set
+
+    return synthetic_demo_set(n_episodes=4, ticks_per_phase=60, seed=5)
+
+
+@pytest.mark.parametrize("name", trained_map_names())
+def test_every_trained_map_trains_on_its_tiny_config_and_round_trips_a_checkpoint(name, tiny_demos, tmp_path):
+    from models import load_action_map, save_action_map
+    from models.training import train_action_map
+
+    result = train_action_map(name, tiny_demos, config=ACTION_MAPS.get(name).tiny_config, seeds=1, epochs=2)
+    trained = result.action_map
+    assert trained.trained and trained.name == name and trained.state_dim == 7
+    assert np.isfinite(result.train_loss)
+    loaded = load_action_map(save_action_map(trained, tmp_path / f"{name}.pt"), robot="panda")
+    for state, action in zip(tiny_demos.episodes[0].q[::30], random_actions(4, 7)):
+        trained.reset()
+        loaded.reset()
+        np.testing.assert_array_equal(loaded.velocity(state, action, 0), trained.velocity(state, action, 0))

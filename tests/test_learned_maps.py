@@ -9,16 +9,18 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from models import make_action_map
+from models import ACTION_MAPS, make_action_map
+from models.base import trained_map_names
 from models.learned import DPCMap, SCLMap
 from models.learned import nets
 from models.learned.lipschitz import SpectralProjector, spectral_norms
 from models.learned.pca import principal_components
-from models.learned.synthetic import TINY_CONFIGS, synthetic_demo_set
+from models.learned.synthetic import synthetic_demo_set
 from models.training import stack_episodes, train_action_map
 from server.errors import ConfigError
 
 N = 7  # the Panda's joints; the synthetic demonstrations use the panda robot name
+LEARNED = trained_map_names()
 
 
 @pytest.fixture(scope="module")
@@ -30,8 +32,8 @@ def demos():
 def trained(demos):
     """One tiny trained map of each kind (30 epochs, one seed), by name."""
     return {
-        name: train_action_map(name, demos, config=TINY_CONFIGS[name], seeds=1, epochs=30)
-        for name in ("pca", "scl", "dpc", "noah", "cae", "ae_loss")
+        name: train_action_map(name, demos, config=ACTION_MAPS.get(name).tiny_config, seeds=1, epochs=30)
+        for name in LEARNED
     }
 
 
@@ -239,7 +241,7 @@ def test_near_demonstrated_states_cae_drifts_and_ae_loss_is_approximately_odd(tr
 
 
 def test_spectral_projection_bounds_every_layer_of_the_run_time_network(demos):
-    config = dict(TINY_CONFIGS["scl"], learning_rate=3e-2)
+    config = dict(ACTION_MAPS.get("scl").tiny_config, learning_rate=3e-2)
     bounded = train_action_map("scl", demos, config=dict(config, lipschitz=1.0), seeds=1, epochs=5)
     free = train_action_map("scl", demos, config=dict(config, lipschitz=None), seeds=1, epochs=5)
     norms = spectral_norms(bounded.action_map.export_weights())
@@ -265,7 +267,7 @@ def test_spectral_projector_splits_the_network_bound_over_layers():
 # -- construction, backends, cost -----------------------------------------------------------------------
 
 
-@pytest.mark.parametrize("name", ["pca", "scl", "dpc", "noah", "cae", "ae_loss"])
+@pytest.mark.parametrize("name", LEARNED)
 def test_untrained_maps_are_deterministic_and_marked_untrained(name):
     a, b = make_action_map(name, "panda"), make_action_map(name, "panda")
     assert a.trained is False
@@ -273,7 +275,7 @@ def test_untrained_maps_are_deterministic_and_marked_untrained(name):
     np.testing.assert_array_equal(a.velocity(q, np.array([0.3, -0.2]), 0), b.velocity(q, np.array([0.3, -0.2]), 0))
 
 
-@pytest.mark.parametrize("name", ["pca", "scl", "dpc", "noah", "cae", "ae_loss"])
+@pytest.mark.parametrize("name", LEARNED)
 def test_numpy_and_torch_backends_agree(trained, demos, name):
     numpy_map = trained[name].action_map
     torch_map = numpy_map.with_backend("torch")

@@ -7,15 +7,18 @@ import json
 import numpy as np
 import pytest
 
-from models import CheckpointError, load_action_map, make_action_map, save_action_map
+from models import ACTION_MAPS, CheckpointError, load_action_map, make_action_map, save_action_map
+from models.base import trained_map_names
 from models.checkpoint import read_checkpoint
-from models.learned.synthetic import TINY_CONFIGS, save_synthetic_demos, synthetic_demo_set
+from models.learned.synthetic import save_synthetic_demos, synthetic_demo_set
 from models.training import demo_hash, split_episodes, train_action_map
 from server.cli import main
 from server.errors import DemonstrationError
 from server.sim.demos import load_demos
 
-LEARNED = ("pca", "scl", "dpc", "noah", "cae", "ae_loss")
+LEARNED = trained_map_names()
+#: Each trained map's tiny network and schedule (its registry entry's ``tiny_config``).
+TINY_CONFIGS = {name: ACTION_MAPS.get(name).tiny_config for name in LEARNED}
 
 
 @pytest.fixture(scope="module")
@@ -56,7 +59,7 @@ def test_validation_ticks_are_exactly_the_held_out_episodes(demos, tiny):
 # -- learning ----------------------------------------------------------------------------------------
 
 
-@pytest.mark.parametrize("name", ["scl", "dpc", "noah", "cae", "ae_loss"])
+@pytest.mark.parametrize("name", [name for name in LEARNED if not ACTION_MAPS.get(name).closed_form])
 def test_training_lowers_the_loss(demos, name):
     result = train_action_map(name, demos, config=TINY_CONFIGS[name], seeds=1, epochs=15)
     from models.base import ACTION_MAPS

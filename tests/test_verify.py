@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 
 from models import ActionMap, load_action_map, make_action_map, save_action_map
-from models.base import ACTION_MAPS
+from models.base import ACTION_MAPS, trained_map_names
 from models.learned import CAEMap, SCLMap
-from models.learned.synthetic import TINY_CONFIGS, save_synthetic_demos
+from models.learned.synthetic import save_synthetic_demos
 from models.training import train_action_map
 from models.verify import verify_action_map
 from server.cli import main
@@ -34,8 +34,8 @@ def demos(demo_dir):
 @pytest.fixture(scope="module")
 def trained(demos):
     return {
-        name: train_action_map(name, demos, config=TINY_CONFIGS[name], seeds=1, epochs=25)
-        for name in ("pca", "scl", "dpc", "noah", "cae", "ae_loss")
+        name: train_action_map(name, demos, config=ACTION_MAPS.get(name).tiny_config, seeds=1, epochs=25)
+        for name in trained_map_names()
     }
 
 

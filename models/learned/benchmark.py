@@ -18,9 +18,10 @@ import time
 import numpy as np
 
 from models import make_action_map
+from models.base import trained_map_names
 from models.learned.synthetic import synthetic_demo_set
 
-MAPS = ("pca", "scl", "dpc", "noah", "cae", "ae_loss")
+MAPS = tuple(trained_map_names())
 
 
 def per_call_cost(name: str, backend: str, *, calls: int, threads: int | None = None) -> dict:

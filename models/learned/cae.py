@@ -59,6 +59,8 @@ class CAEMap(LearnedActionMap):
 
     name = "cae"
     config_class = CAEConfig
+    requires_checkpoint = True
+    tiny_config = {"hidden": [32, 32], "encoder_hidden": [32, 32], "learning_rate": 3e-3}
     claims = frozenset()
     uses_latent = True
 

@@ -82,6 +82,8 @@ class DPCMap(LearnedActionMap):
 
     name = "dpc"
     config_class = DPCConfig
+    requires_checkpoint = True
+    tiny_config = {"hidden": [32, 32], "learning_rate": 3e-3, "n_modes": 1}
     claims = frozenset({"zero_drift", "odd", "linear"})
     runtime_fields: ClassVar[frozenset[str]] = frozenset({"n_modes", "flip_cosine"})
     runtime_prefixes = ("dec.", "ref.")

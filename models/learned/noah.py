@@ -86,6 +86,8 @@ class NOAHMap(LearnedActionMap):
 
     name = "noah"
     config_class = NOAHConfig
+    requires_checkpoint = True
+    tiny_config = {"hyper_hidden": [16], "sub_hidden": [16, 16], "encoder_hidden": [32, 32], "learning_rate": 3e-3}
     claims = frozenset({"zero_drift", "odd"})
     uses_latent = True
 

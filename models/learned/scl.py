@@ -71,6 +71,8 @@ class SCLMap(LearnedActionMap):
 
     name = "scl"
     config_class = SCLConfig
+    requires_checkpoint = True
+    tiny_config = {"hidden": [32, 32], "encoder_hidden": [32, 32], "learning_rate": 3e-3}
     claims = frozenset({"zero_drift", "odd", "linear"})
 
     @classmethod

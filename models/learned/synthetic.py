@@ -120,17 +120,6 @@ def save_synthetic_demos(
     )
 
 
-#: Small networks and a fast schedule per map, for tests and smoke runs (the defaults stay the thesis's).
-TINY_CONFIGS: dict[str, dict] = {
-    "pca": {"n_modes": 1},
-    "scl": {"hidden": [32, 32], "encoder_hidden": [32, 32], "learning_rate": 3e-3},
-    "dpc": {"hidden": [32, 32], "learning_rate": 3e-3, "n_modes": 1},
-    "noah": {"hyper_hidden": [16], "sub_hidden": [16, 16], "encoder_hidden": [32, 32], "learning_rate": 3e-3},
-    "cae": {"hidden": [32, 32], "encoder_hidden": [32, 32], "learning_rate": 3e-3},
-    "ae_loss": {"hidden": [32, 32], "encoder_hidden": [32, 32], "learning_rate": 3e-3},
-}
-
-
 def synthetic_demo_set(*, robot: str = "panda", task: str = "synthetic_two_phase", **kwargs):
     """:func:`synthetic_episodes` as an in-memory :class:`~server.sim.demos.DemoSet`."""
     from server.sim.demos import DemoSet

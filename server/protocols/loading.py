@@ -42,7 +42,7 @@ def registered_names() -> KnownNames:
 
             return coerce_config(cls.config_class, config, name)
 
-        needs = map_needs_checkpoint(cls)
+        needs = cls.requires_checkpoint
         fixed = None
         if not needs:
 
@@ -58,18 +58,6 @@ def registered_names() -> KnownNames:
             runtime_fields=frozenset(runtime) if runtime is not None else None,
         )
     return KnownNames(tasks=tasks, robots=frozenset(robot_names()), maps=maps)
-
-
-def map_needs_checkpoint(cls: type) -> bool:
-    """Whether an action map class runs on trained weights.
-
-    A class says so with a boolean ``requires_checkpoint`` attribute; without one, every map outside
-    ``models.engineered`` (the hand-designed baselines) is taken to be learned.
-    """
-    declared = getattr(cls, "requires_checkpoint", None)
-    if isinstance(declared, bool):
-        return declared
-    return cls.__module__ != "models.engineered"
 
 
 class _StrictLoader(yaml.SafeLoader):
