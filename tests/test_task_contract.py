@@ -58,6 +58,15 @@ def test_task_spec_conforms(task):
     assert cls.default_robot in robot_names()
     assert cls.subtask_names and len(set(cls.subtask_names)) == len(cls.subtask_names)
     assert "failed" in cls.outcomes and "complete" in cls.outcomes
+    assert len(set(cls.outcomes)) == len(cls.outcomes)
+    assert len(set(cls.object_names)) == len(cls.object_names)
+
+
+@pytest.mark.parametrize("task", task_names())
+def test_protocols_see_the_task_with_its_time_limit(task):
+    from server.protocols import registered_names
+
+    assert registered_names().tasks[task].time_limit_s == float(get_task(task).time_limit_s)
 
 
 @pytest.mark.parametrize(("task", "robot"), PAIRS)
