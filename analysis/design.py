@@ -48,9 +48,6 @@ TRIAL_METRICS: tuple[str, ...] = (
     "joystick_smoothness", "robot_smoothness", "joystick_ldlj", "robot_ldlj", "joystick_sparc", "robot_sparc",
 )
 _TRIAL_PATTERNS = (re.compile(r"^mode_\d+_time_s$"), re.compile(r"^outcome\.(\*|[a-z0-9_]+)$"))
-#: Survey metrics are ``<instrument export name>.<item or composite>``; the composites each
-#: instrument adds to its items.
-SURVEY_COMPOSITES: dict[str, tuple[str, ...]] = {"competence": ("score",), "nasa_tlx": ("raw", "weighted")}
 
 #: Tests a comparison may name, by unit. ``kruskal_dunn`` is Kruskal-Wallis then Dunn's test on
 #: every pair; ``friedman_conover`` is Friedman then Conover's test (paired designs only).
@@ -231,7 +228,7 @@ def survey_metric_problems(metrics: Iterable[str], items: Mapping[str, Iterable[
     """The survey metrics among ``metrics`` that name no item or composite of their instrument.
 
     Args:
-        items: Instrument export name -> its item names.
+        items: Instrument export name -> the names of its items and composites.
     """
     problems = []
     for metric in metrics:
@@ -240,9 +237,8 @@ def survey_metric_problems(metrics: Iterable[str], items: Mapping[str, Iterable[
         instrument, item = metric.split(".", 1)
         if instrument not in items:
             problems.append(f"{metric!r}: no instrument exports as {instrument!r} (known: {', '.join(sorted(items))})")
-        elif item != "*" and item not in (*items[instrument], *SURVEY_COMPOSITES.get(instrument, ())):
-            valid = (*items[instrument], *SURVEY_COMPOSITES.get(instrument, ()))
-            problems.append(f"{metric!r}: {instrument} has no item {item!r} (items: {', '.join(valid)})")
+        elif item != "*" and item not in items[instrument]:
+            problems.append(f"{metric!r}: {instrument} has no item {item!r} (items: {', '.join(sorted(items[instrument]))})")
     return problems
 
 

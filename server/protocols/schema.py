@@ -577,9 +577,13 @@ class Protocol(StrictModel):
                 conditions, surveyed = tasks.setdefault(block.task, (set(), set()))
                 conditions.update(c.name for c in block.conditions)
                 if block.surveys is not None:
-                    surveyed.update(INSTRUMENTS[name].export_name for name in block.surveys.instruments)
+                    surveyed.update(INSTRUMENTS.get(name).export_name for name in block.surveys.instruments)
         plan.check_against(runs)
-        items = {i.export_name: [item.name for item in i.items] for i in INSTRUMENTS.values()}
+        items: dict[str, set[str]] = {}
+        for instrument in map(INSTRUMENTS.get, INSTRUMENTS):
+            names = items.setdefault(instrument.export_name, set())
+            names.update(item.name for item in instrument.items)
+            names.update(composite.name for composite in instrument.composites)
         for comparison in plan.comparisons:
             problems = survey_metric_problems(comparison.metrics, items)
             if problems:
