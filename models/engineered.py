@@ -9,6 +9,7 @@ import numpy as np
 
 from models.base import ActionMap, ActionMapConfig, register_action_map
 from server.errors import ConfigError
+from server.sim.ik import DifferentialIK
 from server.sim.kinematics import robot_info
 
 # Twist components, in the order of the 6-vector (v, omega).
@@ -96,8 +97,6 @@ class CartesianModeSwitching(ActionMap):
 
     def __init__(self, robot: str, config=None) -> None:
         super().__init__(robot, config)
-        from server.control.ik import DifferentialIK  # the IK pulls in the kinematics model
-
         self.ik = DifferentialIK(robot, damping=self.config.damping)
         modes = MODE_SETS[self.config.mode_set]
         self._labels = [m[2] for m in modes]

@@ -11,11 +11,11 @@ import mujoco
 import numpy as np
 import pytest
 
-from server.control.expert import rotation_error
-from server.control.ik import DifferentialIK
 from server.sim.builders import set_free_pose, top_down_rotation, yaw_quat
+from server.sim.ik import DifferentialIK
 from server.sim.robots import robot_names
 from server.sim.scene import Scene
+from server.sim.servo import rotation_error
 from server.sim.tasks import barrier, pick_place, practice_blocks, shelf, table_cleaning
 from server.sim.tasks.base import TaskStatus
 

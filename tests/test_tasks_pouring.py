@@ -6,10 +6,10 @@ import mujoco
 import numpy as np
 import pytest
 
-from server.control.expert import rotation_error
-from server.control.ik import DifferentialIK
 from server.sim.builders import set_free_pose, touching
+from server.sim.ik import DifferentialIK
 from server.sim.scene import Scene
+from server.sim.servo import rotation_error
 from server.sim.tasks import _containers as containers
 from server.sim.tasks import pick_pour_place as ppp
 from server.sim.tasks import pouring

@@ -5,39 +5,19 @@ learned maps are trained on (kinesthetic teaching needs a real arm).
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 
-from server.control.ik import DifferentialIK
 from server.control.loop import Command, ControlLoop, LoopConfig
 from server.sim.demos import Episode
+from server.sim.ik import DifferentialIK
 from server.sim.scene import Scene
+from server.sim.servo import ExpertConfig, rotation_error, waypoint_twist
 from server.sim.tasks.base import Waypoint
 
-
-@dataclass(frozen=True)
-class ExpertConfig:
-    """Gains and noise of the scripted expert.
-
-    Attributes:
-        position_gain: Proportional gain on position error, in [1/s].
-        rotation_gain: Proportional gain on orientation error, in [1/s].
-        max_angular_speed: Cap on the commanded angular speed, in [rad/s].
-        velocity_noise: Std of the noise added to the commanded linear velocity, in [m/s]
-            (a tenth of it, in [rad/s], on the angular part).
-        waypoint_noise_m: Std of the perturbation of each waypoint position, in [m].
-        waypoint_timeout_s: Give up on a waypoint after this long, in [s].
-        settle_s: After the last waypoint, keep ticking this long for the task to register success.
-    """
-
-    position_gain: float = 3.0
-    rotation_gain: float = 3.0
-    max_angular_speed: float = 1.0
-    velocity_noise: float = 0.01
-    waypoint_noise_m: float = 0.002
-    waypoint_timeout_s: float = 10.0
-    settle_s: float = 1.5
+__all__ = ["ExpertConfig", "ExpertResult", "run_expert_episode"]
 
 
 @dataclass
@@ -48,16 +28,6 @@ class ExpertResult:
     success: bool
     end_reason: str
     loop: ControlLoop
-
-
-def rotation_error(current: np.ndarray, target: np.ndarray) -> np.ndarray:
-    """World-frame rotation vector (3,) that turns ``current`` (3, 3) towards ``target`` (3, 3)."""
-    # Small-angle form of log(target currentᵀ): 0.5 Σ_i current[:, i] × target[:, i].
-    return 0.5 * (
-        np.cross(current[:, 0], target[:, 0])
-        + np.cross(current[:, 1], target[:, 1])
-        + np.cross(current[:, 2], target[:, 2])
-    )
 
 
 def run_expert_episode(
@@ -117,7 +87,17 @@ def run_expert_episode(
             if waypoint.rotation is not None
             else data.site_xmat[ee].reshape(3, 3).copy()
         )
-        _follow(loop, waypoint, target_pos, target_rot, config, step, interrupted, data, ee)
+        _follow(
+            waypoint,
+            target_pos,
+            target_rot,
+            config=config,
+            tick_s=loop.tick_s,
+            site_xpos=data.site_xpos[ee],
+            site_xmat=data.site_xmat[ee],
+            step=step,
+            interrupted=interrupted,
+        )
 
     settle_ticks = int(config.settle_s / loop.tick_s)
     for _ in range(settle_ticks):
@@ -141,28 +121,45 @@ def run_expert_episode(
     return ExpertResult(episode=episode, success=success, end_reason=end_reason, loop=loop)
 
 
-def _follow(loop, waypoint: Waypoint, target_pos, target_rot, config, step, interrupted, data, ee) -> None:
-    """Drive the end effector to one waypoint, then hold it there for ``hold_s``."""
-    max_ticks = int(config.waypoint_timeout_s / loop.tick_s)
-    hold_ticks = int(round(waypoint.hold_s / loop.tick_s))
+def _follow(
+    waypoint: Waypoint,
+    target_position: np.ndarray,
+    target_rotation: np.ndarray,
+    *,
+    config: ExpertConfig,
+    tick_s: float,
+    site_xpos: np.ndarray,
+    site_xmat: np.ndarray,
+    step: Callable[[np.ndarray], None],
+    interrupted: Callable[[], bool],
+) -> None:
+    """Drive the end effector to one waypoint, then hold it there for ``hold_s``.
+
+    Args:
+        waypoint: The waypoint (its speed cap, tolerance and hold).
+        target_position: Where the end effector goes, (3,) in [m] (the waypoint's, perturbed).
+        target_rotation: Its orientation there, (3, 3).
+        config: The expert's gains and timeout.
+        tick_s: The loop's tick, in [s].
+        site_xpos: Live view (3,) of the end-effector site's position in the scene's data [m].
+        site_xmat: Live view (9,) of its rotation matrix; both views update as ``step`` ticks.
+        step: Ticks the loop once under a commanded twist (6,).
+        interrupted: Whether the trial has ended or the episode was reset.
+    """
+    max_ticks = int(config.waypoint_timeout_s / tick_s)
+    hold_ticks = int(round(waypoint.hold_s / tick_s))
+    rotation = site_xmat.reshape(3, 3)  # a view: read again after each tick
     held = 0
     for _ in range(max_ticks):
         if interrupted():
             return
-        position = data.site_xpos[ee]
-        rotation = data.site_xmat[ee].reshape(3, 3)
-        error = target_pos - position
-        distance = float(np.linalg.norm(error))
-        linear = config.position_gain * error
-        speed = float(np.linalg.norm(linear))
-        if speed > waypoint.max_speed:
-            linear *= waypoint.max_speed / speed
-        angular = config.rotation_gain * rotation_error(rotation, target_rot)
-        angular_speed = float(np.linalg.norm(angular))
-        if angular_speed > config.max_angular_speed:
-            angular *= config.max_angular_speed / angular_speed
-        step(np.concatenate([linear, angular]))
-        aligned = waypoint.rotation is None or np.linalg.norm(rotation_error(rotation, target_rot)) < 0.05
+        distance = float(np.linalg.norm(target_position - site_xpos))
+        step(
+            waypoint_twist(
+                site_xpos, rotation, target_position, target_rotation, max_speed=waypoint.max_speed, config=config
+            )
+        )
+        aligned = waypoint.rotation is None or np.linalg.norm(rotation_error(rotation, target_rotation)) < 0.05
         if distance <= waypoint.tolerance_m and aligned:
             held += 1
             if held > hold_ticks:

@@ -34,6 +34,7 @@ import numpy as np
 from models.base import ActionMap
 from server.errors import ConfigError, InvalidInputError
 from server.sim.scene import Scene
+from server.sim.servo import JOINT_LIMIT_MARGIN_RAD
 
 
 @dataclass(frozen=True, slots=True)
@@ -105,7 +106,7 @@ class LoopConfig:
 
     rate_hz: float = 100.0
     substeps: int = 5
-    limit_margin: float = 0.05
+    limit_margin: float = JOINT_LIMIT_MARGIN_RAD
     max_tracking_error: float = 0.2
     evaluate_every: int = 5
     time_limit_s: float | None = None

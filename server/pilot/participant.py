@@ -33,9 +33,9 @@ from typing import Protocol
 import numpy as np
 
 from models.base import ActionMap
-from server.control.expert import rotation_error
 from server.control.loop import Command, ControlLoop
 from server.sim.kinematics import RobotKinematics
+from server.sim.servo import rotation_error
 from server.sim.tasks.base import Waypoint
 
 # Metres of position error that one radian of orientation error counts as: little while the

@@ -22,8 +22,10 @@ import mujoco
 import numpy as np
 
 from server.sim.builders import geoms_of_bodies, is_grasped, set_free_pose, touching
+from server.sim.ik import DifferentialIK
 from server.sim.kinematics import RobotKinematics
 from server.sim.robots.base import WORLD_CONAFFINITY, WORLD_CONTYPE
+from server.sim.servo import JOINT_LIMIT_MARGIN_RAD, ExpertConfig, rotation_angle, waypoint_twist
 from server.sim.tasks.base import SceneHandles, Waypoint
 
 
@@ -560,14 +562,9 @@ GRASP_DEPTH = 0.004
 #: Start of the straight approach, behind the cup's axis, in [m].
 APPROACH_BACKOFF = 0.10
 #: Angular speed the expert allows, in [rad/s] (its default ``max_angular_speed``).
-_EXPERT_TURN_RATE = 1.0
+_EXPERT_TURN_RATE = ExpertConfig.max_angular_speed
 #: Largest orientation change handed to the expert in one waypoint, in [rad].
 _MAX_TURN_STEP = np.radians(60.0)
-
-
-def rotation_angle(start: np.ndarray, end: np.ndarray) -> float:
-    """Angle [rad] of the rotation from ``start`` to ``end`` (both (3, 3))."""
-    return float(np.arccos(np.clip((np.trace(end @ start.T) - 1.0) / 2.0, -1.0, 1.0)))
 
 
 def axis_angle_matrix(axis: Iterable[float], angle: float) -> np.ndarray:
@@ -735,20 +732,16 @@ def rehearse(
     """Whether the scripted expert, following ``plan`` kinematically from the robot's home pose,
     reaches every waypoint without a robot geom other than the finger pads touching ``avoid_geoms``.
 
-    The rehearsal mirrors the expert's control law (the same differential IK, gains, speed caps and
-    the loop's joint-limit margin) without physics, so it says which of several plans a robot can
-    carry out before any is run. A waypoint fails if its position is not reached within
-    ``timeout_s`` [s] or the orientation is more than ``max_turn_error`` [rad] off after its hold.
+    The rehearsal follows the expert's servo law (:func:`server.sim.servo.waypoint_twist`: the same
+    gains and speed caps, through the same differential IK, within the loop's joint-limit margin)
+    without physics, so it says which of several plans a robot can carry out before any is run. A
+    waypoint fails if its position is not reached within ``timeout_s`` [s] or the orientation is
+    more than ``max_turn_error`` [rad] off after its hold.
     """
-    # Imported here: the control package imports the scene builder, which imports the tasks.
-    from server.control.expert import ExpertConfig, rotation_error
-    from server.control.ik import DifferentialIK
-    from server.control.loop import LoopConfig
-
-    config, loop = ExpertConfig(), LoopConfig()
+    config = ExpertConfig()
     robot = handles.robot
     ik = DifferentialIK(robot.name)
-    lo, hi = robot.q_lower + loop.limit_margin, robot.q_upper - loop.limit_margin
+    lo, hi = robot.q_lower + JOINT_LIMIT_MARGIN_RAD, robot.q_upper - JOINT_LIMIT_MARGIN_RAD
     m = handles.model
     scratch = mujoco.MjData(m)
     robot_geoms = [g for g in range(m.ngeom) if m.geom_bodyid[g] in handles.arm_body_ids]
@@ -771,21 +764,15 @@ def rehearse(
         held = 0
         for tick in range(int(timeout_s / tick_s) + hold_ticks):
             position, rotation = ik.ee_pose(q)
-            error = waypoint.position - position
-            linear = config.position_gain * error
-            speed = float(np.linalg.norm(linear))
-            if speed > waypoint.max_speed:
-                linear *= waypoint.max_speed / speed
-            angular = config.rotation_gain * rotation_error(rotation, target_rot)
-            angular_speed = float(np.linalg.norm(angular))
-            if angular_speed > config.max_angular_speed:
-                angular *= config.max_angular_speed / angular_speed
-            velocity = ik.solve(q, np.concatenate([linear, angular]))
+            twist = waypoint_twist(
+                position, rotation, waypoint.position, target_rot, max_speed=waypoint.max_speed, config=config
+            )
+            velocity = ik.solve(q, twist)
             velocity = np.clip(velocity, -robot.velocity_limit, robot.velocity_limit)
             q = np.clip(q + tick_s * velocity, lo, hi)
             if tick % 5 == 0 and collides(q):
                 return False
-            if np.linalg.norm(error) <= waypoint.tolerance_m:
+            if np.linalg.norm(waypoint.position - position) <= waypoint.tolerance_m:
                 held += 1
                 if held > hold_ticks:
                     break
