@@ -28,7 +28,7 @@ _EXPORTS: dict[str, str] = {
     "nasa_tlx_pair_item": "analysis.scoring",
     "nasa_tlx_pair_items": "analysis.scoring",
     "score_surveys": "analysis.scoring",
-    "StatSettings": "analysis.stats",
+    "StatSettings": "analysis.stat_settings",
     "compare_conditions": "analysis.stats",
     "compare_groups": "analysis.stats",
     "summarize": "analysis.stats",

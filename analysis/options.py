@@ -2,15 +2,13 @@
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Literal
+from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from analysis.errors import AnalysisError
+from analysis.stat_settings import StatSettings
 from server.errors import validation_problems
-
-if TYPE_CHECKING:
-    from analysis.stats import StatSettings
 
 AdjustMethod = Literal["holm", "bonferroni", "sidak", "holm-sidak", "simes-hochberg", "hommel", "fdr_bh", "fdr_by", "none"]
 #: The p-value adjustments ``statsmodels.stats.multitest.multipletests`` offers, plus "none".
@@ -67,8 +65,6 @@ class AnalysisOptions(BaseModel):
     figures: bool = True
 
     def settings(self) -> StatSettings:
-        from analysis.stats import StatSettings
-
         return StatSettings(
             alpha=self.alpha, adjust=self.adjust, permutation_below=self.permutation_below,
             resamples=self.resamples, seed=self.seed,

@@ -37,6 +37,7 @@ from scipy import special, stats
 from statsmodels.stats.multitest import multipletests
 
 from analysis.options import ADJUST_LABELS
+from analysis.stat_settings import StatSettings
 
 TestName = Literal[
     "mann_whitney", "brunner_munzel", "mood_median", "welch_t", "kruskal", "dunn",
@@ -85,29 +86,6 @@ class StatResult:
     method: str = ""
     alternative: str = "two-sided"
     note: str = ""
-
-
-@dataclass(frozen=True)
-class StatSettings:
-    """How the tests are run.
-
-    Attributes:
-        alpha: Significance level, also the Shapiro-Wilk level that gates Welch's t-test.
-        adjust: p-value adjustment over the pairs of a family.
-        permutation_below: Brunner-Munzel uses its permutation version when a group has fewer
-            observations than this.
-        exact_limit: The permutation distribution is enumerated exactly when it has at most this
-            many splits of the pooled sample; otherwise it is sampled.
-        resamples: Number of Monte Carlo resamples when the distribution is sampled.
-        seed: Seed of the Monte Carlo resampling.
-    """
-
-    alpha: float = 0.05
-    adjust: str = "holm"
-    permutation_below: int = 10
-    exact_limit: int = 50_000
-    resamples: int = 9_999
-    seed: int = 0
 
 
 _freeze_depth = 0

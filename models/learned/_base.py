@@ -30,8 +30,6 @@ torch does not split work across threads anyway.
 from __future__ import annotations
 
 import dataclasses
-import time
-from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, ClassVar, Literal
 
@@ -39,6 +37,7 @@ import numpy as np
 
 from models.base import ActionMap, ActionMapConfig
 from models.learned import nets
+from models.learned.fitting import FitOutcome, ProgressCallback, fit_network
 from server.errors import ConfigError, InvalidInputError
 
 Backend = Literal["numpy", "torch"]
@@ -138,28 +137,6 @@ class Normalisation:
             speed_scale=float(data["speed_scale"]),
             latent_scale=float(data.get("latent_scale", 1.0)),
         )
-
-
-@dataclass
-class FitOutcome:
-    """Result of fitting one seed.
-
-    Attributes:
-        params: Every trained parameter (encoder included), float32 numpy arrays.
-        train_loss: Final training objective (network units, see the map's ``training_loss``).
-        val_loss: Final objective on the validation tuples, or None without validation data.
-        history: (epoch, training loss) pairs, one per reported epoch.
-        seconds: Wall-clock training time.
-    """
-
-    params: dict[str, np.ndarray]
-    train_loss: float
-    val_loss: float | None
-    history: list[tuple[int, float]]
-    seconds: float
-
-
-ProgressCallback = Callable[[int, float], None]
 
 
 class LearnedActionMap(ActionMap):
@@ -354,8 +331,6 @@ class LearnedActionMap(ActionMap):
         progress: ProgressCallback | None = None,
     ) -> FitOutcome:
         """Train one seed on normalised tuples (x_n (N, n) [rad], ẋ_n (N, n)); see fitting.py."""
-        from models.learned.fitting import fit_network
-
         return fit_network(
             cls,
             state_dim=state_dim,
@@ -395,9 +370,3 @@ def check_mlp(name: str, params: nets.Params, prefix: str, n_in: int, n_out: int
         or params[f"{prefix}.{depth - 1}.weight"].shape[0] != n_out
     ):
         raise weights_mismatch(name, params, state_dim)
-
-
-def timed() -> Callable[[], float]:
-    """A stopwatch: call the result to get seconds since this call."""
-    start = time.perf_counter()
-    return lambda: time.perf_counter() - start

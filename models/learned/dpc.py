@@ -33,7 +33,8 @@ import numpy as np
 
 from models.base import register_action_map
 from models.learned import nets
-from models.learned._base import FitOutcome, LearnedActionMap, LearnedMapConfig, check_mlp
+from models.learned._base import LearnedActionMap, LearnedMapConfig, check_mlp
+from models.learned.fitting import FitOutcome
 from models.learned.pca import principal_components
 from server.errors import ConfigError
 

@@ -1,5 +1,8 @@
 """The training loop shared by the network maps: one seed, mini-batch Adam, optional Lipschitz bound.
 
+What a fit returns (:class:`FitOutcome`) is defined here, so that :mod:`models.learned._base`,
+whose ``fit`` hook calls :func:`fit_network`, imports this module and not the other way round.
+
 Everything random comes from the explicit ``seed``: the initial weights (numpy), the mini-batch order
 (a torch generator) and the power-iteration vectors of the spectral projection. Given the same data,
 config and seed, training is bit-for-bit repeatable.
@@ -13,15 +16,49 @@ threads cost more in synchronisation than they save — on a loaded two-core mac
 from __future__ import annotations
 
 import contextlib
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from models.learned import nets
-from models.learned._base import FitOutcome, LearnedMapConfig, ProgressCallback, timed
 from models.learned.lipschitz import SpectralProjector, layer_bound_for
+
+if TYPE_CHECKING:  # a type only: _base imports this module for its fit()
+    from models.learned._base import LearnedMapConfig
 
 #: Tuples per chunk when evaluating a loss over a whole split (bounds memory, not results).
 EVAL_CHUNK = 4096
+
+
+@dataclass
+class FitOutcome:
+    """Result of fitting one seed.
+
+    Attributes:
+        params: Every trained parameter (encoder included), float32 numpy arrays.
+        train_loss: Final training objective (network units, see the map's ``training_loss``).
+        val_loss: Final objective on the validation tuples, or None without validation data.
+        history: (epoch, training loss) pairs, one per reported epoch.
+        seconds: Wall-clock training time.
+    """
+
+    params: dict[str, np.ndarray]
+    train_loss: float
+    val_loss: float | None
+    history: list[tuple[int, float]]
+    seconds: float
+
+
+ProgressCallback = Callable[[int, float], None]
+
+
+def timed() -> Callable[[], float]:
+    """A stopwatch: call the result to get seconds since this call."""
+    start = time.perf_counter()
+    return lambda: time.perf_counter() - start
 
 
 @contextlib.contextmanager

@@ -24,7 +24,8 @@ import numpy as np
 
 from models.base import register_action_map
 from models.learned import nets
-from models.learned._base import FitOutcome, LearnedActionMap, LearnedMapConfig, timed
+from models.learned._base import LearnedActionMap, LearnedMapConfig
+from models.learned.fitting import FitOutcome, timed
 from server.errors import ConfigError
 
 
