@@ -203,7 +203,7 @@ def test_the_cli_names_a_server_on_another_database(served, tmp_path, capsys):
 
 
 def test_the_benchmark_serves_the_protocol_in_a_process_of_its_own(tmp_path):
-    from server.pilot.realtime import benchmark
+    from server.bench.pilot import benchmark
 
     protocol = tmp_path / "bench.yaml"
     protocol.write_text(PROTOCOL.replace("name: realtime_test", "name: bench_test"))

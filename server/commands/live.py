@@ -1,7 +1,7 @@
 """Live-teleoperation benchmark subcommands: ``bench-stream``, ``bench-sessions``, ``bench-latency``.
 
 They run the real server (app factory, uvicorn, live sessions in their own processes, the viewer
-proxy) against simulated browsers in a separate process; see :mod:`server.live.bench`. They are
+proxy) against simulated browsers in a separate process; see :mod:`server.bench.live`. They are
 measurements, not tests: the figures depend on the machine and on what else it is running, so each
 result records the load average.
 """
@@ -62,14 +62,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def cmd_stream(args: argparse.Namespace) -> int:
-    from server.live.bench import stream_cost
+    from server.bench.live import stream_cost
 
     print(json.dumps(stream_cost(task=args.task, frames=args.frames), indent=2))
     return 0
 
 
 def cmd_sessions(args: argparse.Namespace) -> int:
-    from server.live.bench import concurrency
+    from server.bench.live import concurrency
 
     results = []
     for n in args.sessions:
@@ -82,7 +82,7 @@ def cmd_sessions(args: argparse.Namespace) -> int:
 
 
 def cmd_latency(args: argparse.Namespace) -> int:
-    from server.live.bench import latency
+    from server.bench.live import latency
 
     print(json.dumps(latency(probes=args.probes, load_sessions=args.load_sessions, task=args.task), indent=2))
     return 0

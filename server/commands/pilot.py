@@ -197,7 +197,7 @@ def cmd_bench_pilot(args: argparse.Namespace) -> int:
     import sys
 
     from server.core.config import get_settings
-    from server.pilot.realtime import benchmark
+    from server.bench.pilot import benchmark
 
     protocol = args.protocol or get_settings().demo_protocol
     if min(args.participants) < 1:

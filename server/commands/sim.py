@@ -143,7 +143,7 @@ def cmd_demos(args: argparse.Namespace) -> int:
 
 
 def cmd_bench(args: argparse.Namespace) -> int:
-    from server.control.bench import run_bench
+    from server.bench.control import run_bench
 
     if args.seconds <= 0:
         raise ConfigError(f"--seconds must be positive, got {args.seconds}")

@@ -23,8 +23,6 @@ enforced here, on the server's clock of simulated time.
 from __future__ import annotations
 
 import math
-import time
-from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -464,47 +462,6 @@ class ControlLoop:
         elif result.involuntary_reset:
             self.reset_episode(voluntary=False, reason=result.involuntary_reset)
 
-    # ---------------------------------------------------------------------------------------------
-    # Running for a while.
-
-    def run(
-        self,
-        source: Callable[[ControlLoop], Command],
-        *,
-        seconds: float,
-        paced: bool = False,
-        on_tick: Callable[[ControlLoop, float], None] | None = None,
-        before_tick: Callable[[ControlLoop], None] | None = None,
-    ) -> int:
-        """Tick for ``seconds`` of simulated time, reading input from ``source(loop)`` each tick.
-
-        With ``paced``, ticks are held to the wall clock at ``rate_hz``. ``on_tick(loop, tick_s)``
-        gets each tick's wall duration in [s]; ``before_tick(loop)`` runs just before each tick
-        (after the pacing sleep). Returns the number of deadline misses (ticks that
-        finished after their deadline; always 0 when not paced).
-        """
-        n_ticks = int(round(seconds * self.config.rate_hz))
-        misses = 0
-        clock = time.perf_counter
-        next_deadline = clock() + self.tick_s
-        for _ in range(n_ticks):
-            if before_tick is not None:
-                before_tick(self)
-            command = source(self)  # the latest input, as a server would hold it
-            started = clock()
-            self.tick(command)
-            finished = clock()
-            if on_tick is not None:
-                on_tick(self, finished - started)
-            if paced:
-                if finished > next_deadline:
-                    misses += 1
-                    next_deadline = finished  # do not try to catch up with a burst
-                else:
-                    _sleep_until(next_deadline, clock)
-                next_deadline += self.tick_s
-        return misses
-
     def ticks(self) -> dict[str, np.ndarray]:
         return self.log.as_dict()
 
@@ -515,12 +472,3 @@ def _as_slice(indices: np.ndarray) -> slice | np.ndarray:
     if len(indices) and np.array_equal(indices, np.arange(indices[0], indices[0] + len(indices))):
         return slice(int(indices[0]), int(indices[0]) + len(indices))
     return indices
-
-
-def _sleep_until(deadline: float, clock: Callable[[], float]) -> None:
-    """Sleep to within ~0.2 ms of ``deadline``, then spin the rest (sleep alone overshoots)."""
-    remaining = deadline - clock()
-    if remaining > 0.0005:
-        time.sleep(remaining - 0.0003)
-    while clock() < deadline:
-        pass

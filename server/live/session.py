@@ -41,6 +41,7 @@ import numpy as np
 from models import make_action_map
 from models.base import ActionMap
 from server.control.loop import Command, ControlLoop, LoopConfig, TickLog
+from server.control.pacing import TickScheduler
 from server.errors import TeleopStudyError
 from server.live.input import InputChannel
 from server.live.streaming import SceneStreamer, StreamStats
@@ -695,7 +696,8 @@ class LiveSession:
         now = clock()
         timing = self.timing
         timing.reset(now)
-        next_deadline = now + self.tick_s
+        schedule = TickScheduler(self.tick_s, max_catch_up=self.max_catch_up, clock=clock)
+        schedule.restart(now)
         while not self._stop.is_set():
             prepared = self._prepared
             if prepared is None or (not self.connected and not prepared.loop.status.trial_active):
@@ -705,12 +707,12 @@ class LiveSession:
                     timing.segment_start = None
                 self._wake.wait(0.1)
                 self._wake.clear()
-                next_deadline = clock() + self.tick_s
+                schedule.restart()
                 continue
             if timing.segment_start is None:
-                timing.segment_start = next_deadline - self.tick_s
+                timing.segment_start = schedule.slot_start
             started = clock()
-            lateness = started - (next_deadline - self.tick_s)
+            lateness = started - schedule.slot_start
             try:
                 self._tick()
             except Exception as exc:  # noqa: BLE001 - keep the session alive and report it
@@ -728,20 +730,12 @@ class LiveSession:
             timing.lateness_max_s = max(timing.lateness_max_s, lateness)
             if timing.keep_samples:
                 timing.tick_samples.append(duration)
-            if finished > next_deadline:
+            pace = schedule.finish(finished)  # sleeps until the next tick is due
+            if pace.missed:
                 timing.missed += 1
+                timing.skipped += pace.skipped
                 if prepared.loop.status.trial_active and len(prepared.missed_at) < 500:
                     prepared.missed_at.append(round(prepared.loop.status.trial_time_s, 2))
-                behind = int((finished - next_deadline) / self.tick_s)
-                if behind >= self.max_catch_up:
-                    # Too far behind to catch up without a burst: skip ahead, count the lost ticks.
-                    timing.skipped += behind
-                    next_deadline += behind * self.tick_s
-            else:
-                remaining = next_deadline - clock()
-                if remaining > 0:
-                    time.sleep(remaining)
-            next_deadline += self.tick_s
 
     def _tick(self) -> None:
         with self._lock:

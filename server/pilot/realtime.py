@@ -45,9 +45,8 @@ import numpy as np
 
 from models.base import ActionMap
 from server.control.loop import LoopConfig
-from server.core.config import SHIPPED_CHECKPOINT_DIR
 from server.errors import ConfigError, TeleopStudyError
-from server.live.bench import free_port, load_average, percentiles
+from server.live.measure import load_average, percentiles
 from server.pilot.participant import ParticipantSkill, SimulatedParticipant
 from server.pilot.surveys import TrialSummary, answer_survey_step
 from server.protocols import load_protocol
@@ -616,55 +615,3 @@ def _summarize(db, study_id: int, records: list[TrialRecord]) -> tuple[dict[str,
     }
     rates = {c: round(float(np.mean(v)), 4) for c, v in sorted(successes.items())}
     return rates, load
-
-
-def benchmark(
-    protocol_path: str | Path, *, participants: int, seed: int = 0, checkpoint_dir: Path | None = None, log=None
-) -> dict[str, Any]:
-    """Start ``teleop-study serve`` in a process of its own, on a fresh SQLite database in a
-    temporary directory and a free port, run a realtime pilot of ``participants`` against it, stop
-    it, and return the pilot's summary and load figures."""
-    import os
-    import signal
-    import subprocess
-    import sys
-    import tempfile
-
-    import httpx
-
-    with tempfile.TemporaryDirectory(prefix="teleop-pilot-bench-") as tmp:
-        port = free_port()
-        db_url = f"sqlite:///{Path(tmp) / 'bench.db'}"
-        server_url = f"http://127.0.0.1:{port}"
-        command = [sys.executable, "-m", "server.cli", "serve", "--db", db_url, "--port", str(port), "--no-demo",
-                   "--environment", "production", "--max-sessions", str(max(participants, 1)), "--log-level", "error"]
-        server = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
-                                  env={**os.environ, "TELEOP_DATA_DIR": tmp})
-        try:
-            deadline = time.monotonic() + 60
-            while True:
-                if server.poll() is not None:
-                    raise RealtimePilotError(f"the benchmark server exited: {server.stderr.read()[-2000:]}")
-                try:
-                    httpx.get(f"{server_url}/p/none", timeout=2.0)
-                    break
-                except httpx.HTTPError:
-                    if time.monotonic() > deadline:
-                        raise RealtimePilotError("the benchmark server did not start within 60 s") from None
-                    time.sleep(0.2)
-            report = run_realtime_pilot(
-                protocol_path, participants=participants, seed=seed, db_url=db_url, server_url=server_url,
-                checkpoint_dir=checkpoint_dir or SHIPPED_CHECKPOINT_DIR, log=log,
-            )
-        finally:
-            server.send_signal(signal.SIGINT)
-            try:
-                server.wait(30)
-            except subprocess.TimeoutExpired:
-                server.kill()
-    return {
-        "protocol": str(protocol_path),
-        "participants": participants,
-        "success_by_condition": report.success_by_condition,
-        "load": report.load,
-    }

@@ -1,8 +1,11 @@
-"""Benchmark of the control loop against the same physics substeps alone, in one run.
+"""Benchmark of the control loop against the same physics substeps alone, in one run
+(``teleop-study bench``).
 
 Each tick is timed as the loop runs it; next to it, the same number of ``mj_step`` calls runs on
 a second ``MjData`` copied from the scene's (``mj_copyData``), and is timed too. Interleaving the
-two makes their ratio robust to a busy, shared machine.
+two makes their ratio robust to a busy, shared machine. The paced phase keeps the schedule of a
+live session: the same :class:`~server.control.pacing.TickScheduler`, which catches up on late
+ticks and skips ahead when too far behind.
 """
 
 from __future__ import annotations
@@ -15,7 +18,12 @@ import numpy as np
 
 from models import make_action_map
 from server.control.loop import Command, ControlLoop, LoopConfig
+from server.control.pacing import TickScheduler
 from server.sim.scene import Scene
+
+
+#: Ticks behind the schedule from which the paced phase skips ahead (a live session's default).
+MAX_CATCH_UP = 5
 
 
 def synthetic_joystick(loop: ControlLoop) -> Command:
@@ -45,19 +53,25 @@ def _measure(loop: ControlLoop, *, seconds: float, paced: bool) -> dict:
 
     # The physics runs on alternate sides of the tick: after a pacing sleep the first of the two
     # meets cold caches, and alternating shares that cost fairly between them.
-    def before_tick(loop: ControlLoop) -> None:
-        if len(tick_times) % 2 == 0:
-            step_shadow(loop)
-
-    def on_tick(loop: ControlLoop, tick_s: float) -> None:
-        tick_times.append(tick_s)
-        if len(tick_times) % 2 == 0:
-            step_shadow(loop)
-
+    n_ticks = int(round(seconds * loop.config.rate_hz))
+    misses = skipped = 0
     wall_start = clock()
-    misses = loop.run(
-        synthetic_joystick, seconds=seconds, paced=paced, on_tick=on_tick, before_tick=before_tick
-    )
+    schedule = TickScheduler(loop.tick_s, max_catch_up=MAX_CATCH_UP, clock=clock)
+    schedule.restart(wall_start)
+    for _ in range(n_ticks):
+        if len(tick_times) % 2 == 0:
+            step_shadow(loop)
+        command = synthetic_joystick(loop)  # the latest input, as a server would hold it
+        started = clock()
+        loop.tick(command)
+        finished = clock()
+        tick_times.append(finished - started)
+        if len(tick_times) % 2 == 0:
+            step_shadow(loop)
+        if paced:
+            pace = schedule.finish(finished)
+            misses += pace.missed
+            skipped += pace.skipped
     wall = clock() - wall_start
     ticks = np.asarray(tick_times) * 1e6
     physics = np.asarray(physics_times) * 1e6
@@ -68,6 +82,7 @@ def _measure(loop: ControlLoop, *, seconds: float, paced: bool) -> dict:
         "physics_p50_us": round(float(np.percentile(physics, 50)), 1),
         "real_time_factor": round(len(ticks) * loop.tick_s / wall, 4),
         "deadline_misses": int(misses),
+        "skipped_ticks": int(skipped),
     }
 
 
@@ -85,9 +100,10 @@ def run_bench(
 
     Two phases of ``seconds`` each on one scene. The flat-out phase gives ``tick_p50_us``,
     ``tick_p99_us``, ``physics_p50_us`` and their ratio: both warm, the cost of the loop itself. The
-    paced phase (skipped with ``paced=False``) runs at ``rate_hz`` on the wall clock, as a session
-    does, and gives ``real_time_factor``, ``deadline_misses`` and the ``paced_*`` tick figures, which
-    include waking from the pacing sleep.
+    paced phase (skipped with ``paced=False``) runs at ``rate_hz`` on the wall clock under a live
+    session's scheduler (:class:`~server.control.pacing.TickScheduler`) and gives
+    ``real_time_factor``, ``deadline_misses``, ``skipped_ticks`` and the ``paced_*`` tick figures,
+    which include waking from the pacing sleep.
     """
     scene = Scene(task, robot)
     action_map = make_action_map(map_name, scene.robot_name)
@@ -108,12 +124,14 @@ def run_bench(
         "tick_over_physics_p50": round(flat["tick_p50_us"] / flat["physics_p50_us"], 3),
         "real_time_factor": None,
         "deadline_misses": None,
+        "skipped_ticks": None,
     }
     if paced:
         timed = _measure(loop, seconds=seconds, paced=True)
         result.update(
             real_time_factor=timed["real_time_factor"],
             deadline_misses=timed["deadline_misses"],
+            skipped_ticks=timed["skipped_ticks"],
             paced_tick_p50_us=timed["tick_p50_us"],
             paced_tick_p99_us=timed["tick_p99_us"],
             paced_physics_p50_us=timed["physics_p50_us"],

@@ -20,7 +20,6 @@ from __future__ import annotations
 import asyncio
 import json
 import math
-import os
 import random
 import tempfile
 import threading
@@ -33,6 +32,7 @@ import mujoco
 import numpy as np
 
 from server.live.geometry import scene_batches
+from server.live.measure import load_average, percentiles
 from server.live.streaming import SceneStreamer, quiet_viser
 from server.sim.scene import Scene
 
@@ -53,29 +53,6 @@ blocks:
         n_modes: 3
     test: {{trials: 1, time_limit_s: 3600}}
 """
-
-
-def percentiles(values_s: list[float] | np.ndarray) -> dict[str, float]:
-    """Count, p50/p95/p99, mean and max in [ms] of durations given in [s]."""
-    values = np.asarray(values_s, dtype=float) * 1000.0
-    if values.size == 0:
-        return {"n": 0}
-    return {
-        "n": int(values.size),
-        "p50_ms": round(float(np.percentile(values, 50)), 3),
-        "p95_ms": round(float(np.percentile(values, 95)), 3),
-        "p99_ms": round(float(np.percentile(values, 99)), 3),
-        "mean_ms": round(float(values.mean()), 3),
-        "max_ms": round(float(values.max()), 3),
-    }
-
-
-def load_average() -> float | None:
-    """The 1-minute load average, or None where the platform has none."""
-    try:
-        return round(os.getloadavg()[0], 2)
-    except OSError:
-        return None
 
 
 # ---- streaming cost ------------------------------------------------------------------------------
@@ -225,7 +202,7 @@ def _stop(served: Served) -> None:
 
 
 class _ClientProcess:
-    """The simulated browsers, in their own Python process (``python -m server.live.bench``), so
+    """The simulated browsers, in their own Python process (``python -m server.bench.live``), so
     that they do not share the server's interpreter lock. Prints its result as JSON."""
 
     def __init__(self, base_url: str, tokens: list[str], *, seconds: float, mode: str, probes: int) -> None:
@@ -235,7 +212,7 @@ class _ClientProcess:
         arguments = json.dumps({"base_url": base_url, "tokens": tokens, "seconds": seconds, "mode": mode,
                                 "probes": probes})
         self.process = subprocess.Popen(
-            [sys.executable, "-m", "server.live.bench", arguments], stdout=subprocess.PIPE, text=True
+            [sys.executable, "-m", "server.bench.live", arguments], stdout=subprocess.PIPE, text=True
         )
 
     def alive(self) -> bool:
