@@ -230,12 +230,12 @@ def write_report(runs, path: str | Path, *, command: str) -> Path:
         "|:---|---:|---:|---:|---:|",
     ]
     for run in runs:
-        lines.append(f"| {run.protocol} | {run.participants} ({run.planned_participants}) | {run.trials} | "
+        lines.append(f"| {run.protocol} | {run.participants} ({run.planned_participants or 'not planned'}) | {run.trials} | "
                      f"{run.simulated_s / 60:.0f} min | {run.pilot_wall_s / 60:.1f} min |")
     lines.append("")
     for run in runs:
         lines += [f"## {run.protocol}", "",
-                  f"{run.participants} simulated participants (the thesis: {run.planned_participants}), seed {run.seed}; "
+                  f"{run.participants} simulated participants (the protocol plans {run.planned_participants or 'no N'}), seed {run.seed}; "
                   f"analysis in `{run.out}/analysis/report.md`.", "",
                   "| Section | Source | Finding | Thesis | Simulated | Verdict |", "|:---|:---|:---|:---|:---|:---|"]
         for finding in run.findings:

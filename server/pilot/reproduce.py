@@ -37,7 +37,7 @@ class ReproductionRun:
     protocol_file: str
     protocol_sha256: str
     participants: int
-    planned_participants: int
+    planned_participants: int | None
     seed: int
     pilot_wall_s: float
     simulated_s: float
@@ -50,13 +50,11 @@ class ReproductionRun:
         return {k: v for k, v in asdict(self).items() if k != "findings"}
 
 
-def planned_participants(protocol) -> int:
-    """The N a protocol plans: its cohorts' ``target_n`` summed, or its own ``target_n``."""
-    designs = protocol.designs()
-    targets = [d.target_n for d in designs]
-    if any(t is None for t in targets):
-        raise ConfigError(f"protocol {protocol.name!r} does not set target_n on every cohort; pass --participants")
-    return int(sum(targets))
+def planned_participants(protocol) -> int | None:
+    """The N a protocol plans: its cohorts' ``target_n`` summed, or its own ``target_n``; None when
+    a cohort sets none."""
+    targets = [d.target_n for d in protocol.designs()]
+    return None if any(t is None for t in targets) else int(sum(targets))
 
 
 def reproduce(
@@ -74,6 +72,8 @@ def reproduce(
     protocol, text = load_protocol(protocol_path)
     planned = planned_participants(protocol)
     n = participants if participants is not None else planned
+    if n is None:
+        raise ConfigError(f"protocol {protocol.name!r} does not set target_n on every cohort; pass --participants")
     if n < 1:
         raise ConfigError(f"--participants must be at least 1, got {n}")
     out = Path(out)
