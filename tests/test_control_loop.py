@@ -242,12 +242,15 @@ def test_time_limit_is_enforced_on_simulated_time():
     assert len(loop.log) == 50
 
 
-def test_start_button_starts_and_ends_a_trial(loop):
+def test_the_loop_ignores_the_start_button(loop):
+    # Trials start and end through start_trial/end_trial: the start button is the input pump's.
     loop.tick(Command(start=True))
-    assert loop.status.trial_active
+    assert not loop.status.trial_active and loop.events == []
+    loop.start_trial()
     loop.tick(Command())
     loop.tick(Command(start=True))
-    assert not loop.status.trial_active and loop.status.end_reason == "participant"
+    assert loop.status.trial_active
+    loop.end_trial("participant")
     assert [e.kind for e in loop.events] == ["trial_start", "trial_end"]
 
 

@@ -230,8 +230,9 @@ def test_a_real_control_loop_trial_exports_its_measures(sqlite_db, demo_study, t
     loop = ControlLoop(Scene(step.task, step.robot), make_action_map(step.map, step.robot, step.config), seed=3)
     trial = runs.begin_trial(db, participant, step.key, idempotency_key="real-trial", n_modes=loop.n_modes)
 
+    loop.start_trial()  # what the input pump's start press does, before the first tick
     script = (
-        [Command(start=True)] + [Command(axes=(0.0, 0.8))] * 60 + [Command(axes=(0.0, 0.8), mode=True)]
+        [Command()] + [Command(axes=(0.0, 0.8))] * 60 + [Command(axes=(0.0, 0.8), mode=True)]
         + [Command(axes=(0.5, 0.0))] * 60 + [Command(reset=True)] + [Command(axes=(-0.5, 0.3))] * 77
     )
     stored, seq = 0, 0

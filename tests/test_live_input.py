@@ -123,9 +123,8 @@ def test_two_quick_presses_are_two_edges_separated_by_a_release():
     assert ticks == [True, False, True, False, False]
 
 
-def test_the_start_button_is_taken_by_the_session_not_the_loop():
+def test_the_start_button_is_reported_but_never_reaches_the_loop():
     channel = InputChannel(clock=FakeClock())
     channel.submit(Command(start=True))
     assert channel.next_command().start is False
-    assert channel.take_press("start") is True
-    assert channel.take_press("start") is False
+    assert channel.sample().start is True  # the dashboard sees it held; the input pump acts on it

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import asyncio
+
 import threading
 import time
 
@@ -10,7 +12,9 @@ import pytest
 
 from server.control.loop import Command
 from server.live.manager import SessionLimitError, SessionManager
-from server.live.session import LiveSession, LiveSessionError, TrialResult, TrialSpec
+from server.live.session import LiveSession
+from server.live.trial import LiveSessionError, TrialResult, TrialSpec
+from server.web.input_pump import press_start
 
 SPEC = TrialSpec(key="t1", task="pick_place", map="cartesian_ms", time_limit_s=30.0, seed=3)
 
@@ -63,7 +67,7 @@ def drive(session: LiveSession, axes, seconds: float) -> None:
 def test_a_trial_never_starts_without_a_connected_participant(session):
     with pytest.raises(LiveSessionError, match="a trial cannot start without a connected participant"):
         session.start_trial()
-    assert session.snapshot()["state"] == "ready"
+    assert session.snapshot().state == "ready"
 
 
 def test_input_moves_the_arm_and_the_watchdog_stops_it_within_200_ms(session):
@@ -79,7 +83,7 @@ def test_input_moves_the_arm_and_the_watchdog_stops_it_within_200_ms(session):
     drift = np.abs(session.arm_q() - q_stopped).max()
     assert drift < 2e-3, f"the arm kept moving {drift:.4f} rad after the watchdog fired"
     assert session.input.watchdog_trips >= 1
-    assert session.snapshot()["state"] == "running"
+    assert session.snapshot().state == "running"
 
 
 def test_a_disconnect_interrupts_the_running_trial(session, results):
@@ -97,7 +101,7 @@ def test_a_disconnect_interrupts_the_running_trial(session, results):
     # An interrupted trial may run again (it is repeated), unlike a finished one.
     session.connect()
     session.start_trial()
-    assert session.snapshot()["state"] == "running"
+    assert session.snapshot().state == "running"
 
 
 def test_every_attempt_carries_the_session_timing_over_it(session, results):
@@ -128,14 +132,14 @@ def test_every_attempt_carries_the_session_timing_over_it(session, results):
 
 
 def test_only_an_observed_session_computes_the_observation(session, results):
-    assert "observation" not in session.snapshot()  # a person's session does not pay for it
+    assert session.snapshot().observation is None  # a person's session does not pay for it
     observed = LiveSession("observed", on_trial_end=results, stream=False, observe=True)
     observed.start()
     try:
         observed.load(SPEC)
-        observation = observed.snapshot()["observation"]
-        assert len(observation["q"]) == len(observation["q_target"]) == 7
-        assert observation["episode_seed"] == 3  # the spec's seed starts the first episode
+        observation = observed.snapshot().observation
+        assert len(observation.q) == len(observation.q_target) == 7
+        assert observation.episode_seed == 3  # the spec's seed starts the first episode
     finally:
         observed.stop()
 
@@ -176,22 +180,25 @@ def test_the_participant_finishes_and_a_finished_trial_cannot_run_again(session,
     session.end_trial()
     result = results.wait()
     assert (result.end_reason, result.interruption) == ("participant", None)
-    assert session.snapshot()["state"] == "ended"
+    assert session.snapshot().state == "ended"
     with pytest.raises(LiveSessionError, match="trial 't1' has already ended"):
         session.start_trial()
 
 
-def test_the_start_button_starts_and_finishes_a_trial_when_the_session_owns_it(results):
+def test_the_start_button_starts_and_finishes_a_trial(results):
     live = LiveSession("buttons", on_trial_end=results, stream=False)
     live.start()
     try:
         live.load(SPEC)
         live.connect()
-        live.input.submit(Command(start=True))
-        live.input.submit(Command())
-        wait_for(lambda: live.snapshot()["state"] == "running")
-        live.input.submit(Command(start=True))
+        live.input.submit(Command(start=True))  # the session's input only reports the button ...
+        assert live.snapshot().state == "ready"
+        asyncio.run(press_start(live))  # ... the input pump acts on it
+        assert live.snapshot().state == "running"
+        asyncio.run(press_start(live))
         assert results.wait().end_reason == "participant"
+        asyncio.run(press_start(live))  # an ended trial does not start again
+        assert live.snapshot().state == "ended"
     finally:
         live.stop()
 
@@ -201,8 +208,8 @@ def test_mode_and_reset_buttons_reach_the_loop_as_events(session, results):
     session.start_trial()
     session.input.submit(Command(mode=True))
     session.input.submit(Command())
-    wait_for(lambda: session.snapshot()["mode"] == 1)
-    assert session.snapshot()["mode_label"] == "z-yaw"
+    wait_for(lambda: session.snapshot().mode == 1)
+    assert session.snapshot().mode_label == "z-yaw"
     session.input.submit(Command(reset=True))
     session.input.submit(Command())
     drive(session, (0.0, 0.0), 0.1)

@@ -15,7 +15,7 @@ from models import make_action_map
 from server.cli import main
 from server.control.loop import ControlLoop
 from server.live.input import encode_input
-from server.live.session import TrialSpec
+from server.live.trial import TrialSpec
 from server.pilot.participant import LoopWorld
 from server.pilot.realtime import PRESS_CONFIRM_S, RemoteWorld, run_realtime_pilot
 from server.services import enrolment, studies

@@ -3,8 +3,9 @@
 * ``SessionDep``: a database session for the request (closed afterwards; services commit).
 * ``SettingsDep``: the app's :class:`~server.core.config.Settings`.
 * ``CurrentUser``: the account of the ``Authorization: Bearer <token>`` header, or of the
-  ``teleop_session`` cookie that ``POST /api/auth/login`` also sets (HttpOnly, SameSite=Strict, for
-  the dashboard's pages); 401 without either.
+  ``teleop_session`` cookie that ``POST /api/auth/login`` and the dashboard's login set (HttpOnly,
+  SameSite=Strict); 401 without either. :func:`cookie_user` is the same lookup for the dashboard's
+  pages and sockets, which answer a missing login with a redirect instead.
 * ``AdminUser``, ``ExperimenterUser`` (admin or experimenter), ``ReaderUser`` (any role): 403 for
   other roles.
 * ``ParticipantDep``: the participant whose link token is in the path; 404 for anything else, so a
@@ -19,6 +20,7 @@ from typing import Annotated
 from fastapi import Cookie, Depends, HTTPException, Path, Request, status
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 from sqlalchemy.orm import Session
+from starlette.requests import HTTPConnection
 
 from server.core.config import Settings
 from server.security import same_origin
@@ -47,6 +49,7 @@ _bearer = HTTPBearer(auto_error=False, description="Login token from POST /api/a
 BearerDep = Annotated[HTTPAuthorizationCredentials | None, Depends(_bearer)]
 
 
+#: The cookie that carries a login token (set by both logins, the API's and the dashboard's).
 SESSION_COOKIE = "teleop_session"
 
 
@@ -86,6 +89,19 @@ def get_current_user(
 
 
 CurrentUser = Annotated[User, Depends(get_current_user)]
+
+
+def cookie_user(connection: HTTPConnection, session_factory: Callable[[], Session]) -> User | None:
+    """The account whose login token the session cookie carries, or None (no cookie, or a token
+    that is unknown, expired or revoked). For pages and websockets, which cannot answer 401."""
+    token = connection.cookies.get(SESSION_COOKIE)
+    if not token:
+        return None
+    with session_factory() as db:
+        try:
+            return accounts.user_for_token(db, token)
+        except AuthenticationError:
+            return None
 
 
 def require_roles(*roles: str) -> Callable[[User], User]:

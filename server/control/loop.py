@@ -45,7 +45,7 @@ class Command:
         gripper: Gripper command in [0, 1] (0 open, 1 closed), e.g. the trigger.
         mode: Mode button held.
         reset: Reset button held.
-        start: Start/stop button held.
+        start: Start/stop button held (the loop ignores it; see :mod:`server.web.input_pump`).
     """
 
     axes: tuple[float, float] = (0.0, 0.0)
@@ -364,13 +364,8 @@ class ControlLoop:
         status = self.status
         prev = self._prev
         self._prev = command
-        # Buttons act on their rising edge.
-        if command.start and not prev.start:
-            if status.trial_active:
-                self.end_trial("participant")
-            else:
-                self.start_trial()
-                status = self.status
+        # Buttons act on their rising edge. The start button is not the loop's: trials start and
+        # end through start_trial/end_trial (the live session's, pressed by the web's input pump).
         if command.reset and not prev.reset:
             self.reset_episode(voluntary=True)
         if command.mode and not prev.mode and self.n_modes > 1:

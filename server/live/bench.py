@@ -382,7 +382,7 @@ def concurrency(n_sessions: int, *, seconds: float = 20.0, warmup_s: float = 4.0
     try:
         clients = _run_clients(served, served.tokens, seconds=warmup_s + seconds + 1.5, mode="load")
         deadline = time.monotonic() + 60
-        while len([s for s in served.app.state.live.sessions().values() if s.snapshot().get("state") == "running"]) < n_sessions:
+        while len([s for s in served.app.state.live.sessions().values() if s.snapshot().running]) < n_sessions:
             if time.monotonic() > deadline or not clients.alive():
                 raise RuntimeError("the simulated participants did not all start their trials")
             time.sleep(0.1)

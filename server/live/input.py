@@ -12,6 +12,9 @@ The channel is where the safety rules live:
 * **Button presses are latched.** A press that starts and ends between two ticks is still seen by
   the loop as exactly one rising edge, and a held button is one press however many messages repeat
   it.
+
+The start button is not the loop's: the web's input pump (:mod:`server.web.input_pump`) acts on
+its rising edge, so the channel only reports whether it is held.
 """
 
 from __future__ import annotations
@@ -70,7 +73,7 @@ class InputMessage(BaseModel):
     sent_ms: float | None = Field(default=None, ge=0.0)
 
     def command(self) -> Command:
-        """The loop command this message asks for (``start`` included; the session interprets it)."""
+        """The loop command this message asks for (``start`` included; the input pump acts on it)."""
         return Command(
             axes=self.axes,
             gripper=self.trigger,
@@ -172,8 +175,9 @@ class InputChannel:
         self._latest = Command()
         self._received_at: float | None = None
         self._held = {"mode": False, "reset": False, "start": False}
-        self._pending = {"mode": 0, "reset": 0, "start": 0}
-        self._emitted = {"mode": False, "reset": False, "start": False}
+        #: Presses of the loop's buttons not yet handed to a tick.
+        self._pending = {"mode": 0, "reset": 0}
+        self._emitted = {"mode": False, "reset": False}
         self.watchdog_trips = 0
         self._tripped = False
         self.messages = 0
@@ -187,7 +191,7 @@ class InputChannel:
             previous = self._latest
             for name in ("mode", "reset", "start"):
                 held = bool(getattr(command, name))
-                if held and not self._held[name]:
+                if held and not self._held[name] and name in self._pending:
                     self._pending[name] += 1
                 self._held[name] = held
             if previous.axes == (0.0, 0.0) and command.axes != (0.0, 0.0):
@@ -204,14 +208,6 @@ class InputChannel:
             self._held = dict.fromkeys(self._held, False)
             self._pending = dict.fromkeys(self._pending, 0)
 
-    def take_press(self, name: str) -> bool:
-        """Consume one pending press of ``name`` outside the tick (the session's start button)."""
-        with self._lock:
-            if self._pending[name] > 0:
-                self._pending[name] -= 1
-                return True
-            return False
-
     def next_command(self, now: float | None = None) -> Command:
         """The command for this tick: the latest input, or neutral once the watchdog fired.
 
@@ -226,7 +222,7 @@ class InputChannel:
                 self.watchdog_trips += 1
             self._tripped = stale
             buttons = {}
-            for name in ("mode", "reset"):
+            for name in self._pending:
                 if self._emitted[name]:
                     buttons[name] = False
                 elif self._pending[name] > 0:

@@ -16,7 +16,10 @@ from concurrent.futures import ThreadPoolExecutor
 from typing import Literal
 
 from server.errors import ConfigError, TeleopStudyError
-from server.live.session import LiveSession, TrialResult
+from server.live.contract import SessionHandle
+from server.live.session import LiveSession
+from server.live.worker import SessionProcess
+from server.live.trial import TrialResult
 
 
 class SessionLimitError(TeleopStudyError):
@@ -54,7 +57,7 @@ class SessionManager:
         self.on_trial_end = on_trial_end
         self.idle_timeout_s = float(idle_timeout_s)
         self.session_options = session_options
-        self._sessions: dict[str, LiveSession] = {}
+        self._sessions: dict[str, SessionHandle] = {}
         self._idle_since: dict[str, float] = {}
         self._lock = threading.Lock()
         self._executor: ThreadPoolExecutor | None = None
@@ -90,13 +93,13 @@ class SessionManager:
 
     # ---------------------------------------------------------------------------------------------
 
-    def get(self, key: str) -> LiveSession | None:
+    def get(self, key: str) -> SessionHandle | None:
         with self._lock:
             return self._sessions.get(key)
 
     def get_or_create(
         self, key: str, *, on_trial_end: Callable[[TrialResult], None] | None = None, **options
-    ) -> LiveSession:
+    ) -> SessionHandle:
         """The session for ``key``, created and started if needed.
 
         Raises:
@@ -116,12 +119,7 @@ class SessionManager:
             if self._executor is None:
                 self.start()
             merged = {**self.session_options, **options}
-            if self.isolation == "process":
-                from server.live.worker import SessionProcess
-
-                factory = SessionProcess
-            else:
-                factory = LiveSession
+            factory = SessionProcess if self.isolation == "process" else LiveSession
             session = factory(
                 key,
                 on_trial_end=on_trial_end or self.on_trial_end,
@@ -144,7 +142,7 @@ class SessionManager:
         with self._lock:
             return list(self._sessions)
 
-    def sessions(self) -> dict[str, LiveSession]:
+    def sessions(self) -> dict[str, SessionHandle]:
         with self._lock:
             return dict(self._sessions)
 
@@ -160,7 +158,7 @@ class SessionManager:
         expired = []
         with self._lock:
             for key, session in self._sessions.items():
-                busy = session.connected or session.snapshot().get("state") == "running"
+                busy = session.connected or session.snapshot().running
                 if busy:
                     self._idle_since.pop(key, None)
                     continue

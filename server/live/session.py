@@ -1,20 +1,22 @@
 """One participant's live teleoperation session: a scene, a control loop and a thread that paces it.
 
-Lifecycle (all methods are thread-safe; the web server calls them from its event loop):
+Lifecycle (all methods are thread-safe; the web server calls them from its event loop); the
+interface is :class:`~server.live.contract.SessionHandle`:
 
 1. ``LiveSession(session_id, ...)`` then :meth:`start` starts the simulation thread and the viser
    server (bound to 127.0.0.1 on a free port).
-2. :meth:`load` puts a trial's scene and action map in place (:class:`TrialSpec`); the arm holds
-   still at home.
+2. :meth:`load` puts a trial's scene and action map in place (:class:`~server.live.trial.TrialSpec`);
+   the arm holds still at home.
 3. :meth:`connect` when the participant's input websocket opens, :meth:`disconnect` when it closes.
    Input goes to :attr:`input` (an :class:`~server.live.input.InputChannel`).
-4. The participant's start button (or :meth:`start_trial`) begins the trial, only while connected.
-   The trial ends by success or time limit (the loop decides, on simulated time), by the
-   participant's start button, by the experimenter (:meth:`abort_trial`) or by the participant
-   going away: a disconnect, or no input for ``interrupt_after_s`` while the trial runs. The last
-   two are *interruptions*: the result is kept, flagged, and the step is repeated.
-5. Each finished trial is handed to ``on_trial_end`` as a :class:`TrialResult`, on a worker thread
-   (so persisting it never delays a tick).
+4. :meth:`start_trial` begins the trial, only while connected (the participant's start button is
+   the web's input pump's: :mod:`server.web.input_pump`). The trial ends by success or time limit
+   (the loop decides, on simulated time), by :meth:`end_trial` (the start button again), by the
+   experimenter (:meth:`abort_trial`) or by the participant going away: a disconnect, or no input
+   for ``interrupt_after_s`` while the trial runs. The last two are *interruptions*: the result is
+   kept, flagged, and the step is repeated.
+5. Each finished trial is handed to ``on_trial_end`` as a :class:`~server.live.trial.TrialResult`,
+   on a worker thread (so persisting it never delays a tick).
 6. :meth:`stop` ends the thread and the viser server.
 
 The thread ticks at ``rate_hz`` (100 Hz) against the wall clock, sleeping between ticks. When it
@@ -23,249 +25,34 @@ counts the lost ticks as missed), so the simulated clock keeps to the wall clock
 ``stream_every``-th tick (33 Hz by default) the moving geoms' poses go to the viewers, and at once
 on the tick that first acts on a move from rest or a button press (so the response to input is
 never held back for a frame).
+
+Beside this module: the HUD state (:mod:`server.live.snapshot`), the pacing counters
+(:mod:`server.live.pacing`), input-to-pose latency (:mod:`server.live.latency`), demonstration
+rows (:mod:`server.live.recording`) and the loaded trial (:mod:`server.live.loaded`).
 """
 
 from __future__ import annotations
 
 import collections
-import math
 import threading
 import time
 from collections.abc import Callable
 from concurrent.futures import Executor
-from dataclasses import dataclass, field
-from typing import Any, Literal
+from typing import Any
 
 import numpy as np
 
-from models import make_action_map
-from models.base import ActionMap
-from server.control.loop import Command, ControlLoop, LoopConfig, TickLog
-from server.errors import TeleopStudyError
+from server.control.loop import Command, TickLog
 from server.live.input import InputChannel
+from server.live.latency import LatencyProbe
+from server.live.loaded import LoadedTrial
+from server.live.pacing import TimingStats, attempt_timing
+from server.live.recording import DemoTrace
+from server.live.snapshot import IDLE, SessionSnapshot, TrialEnd, trial_snapshot
 from server.live.streaming import SceneStreamer, StreamStats
+from server.live.trial import Interruption, LiveSessionError, SceneInfo, TrialResult, TrialSpec
 from server.sim.scene import Scene
 
-SessionState = Literal["idle", "ready", "running", "ended"]
-Interruption = Literal["disconnect", "input_lost", "experimenter", "server_stop"]
-
-
-class LiveSessionError(TeleopStudyError):
-    """A live session was asked for something it cannot do in its current state."""
-
-
-@dataclass(frozen=True)
-class TrialSpec:
-    """What a trial runs. Everything except ``label`` stays on the server.
-
-    Attributes:
-        key: The participant's step key (``b1.c2.test.1``) or any unique name.
-        task: Registered task name.
-        robot: Registered robot name; None for the task's default.
-        map: Registered action map name.
-        config: The map's config fields.
-        checkpoint: Trained weights of a learned map, or None.
-        time_limit_s: Trial time limit in [s]; None for the task's.
-        allow_reset: Whether the reset button works.
-        label: The neutral label shown to the participant ("Interface A").
-        seed: Seeds the scene's first episode (and through it every reset).
-        record_demo: Keep (state, commanded velocity) tuples for a demonstration episode.
-    """
-
-    key: str
-    task: str
-    map: str
-    robot: str | None = None
-    config: dict[str, Any] | None = None
-    checkpoint: str | None = None
-    time_limit_s: float | None = None
-    allow_reset: bool = True
-    label: str = ""
-    seed: int = 0
-    record_demo: bool = False
-
-
-@dataclass
-class TrialResult:
-    """A finished (or interrupted) trial, as the loop recorded it.
-
-    Attributes:
-        key: The spec's key.
-        spec: The spec that ran.
-        end_reason: ``success``, ``timeout``, ``participant`` or ``aborted``.
-        interruption: Why an ``aborted`` trial stopped (``disconnect``, ``input_lost``,
-            ``experimenter``, ``server_stop``), else None.
-        success: The task's success predicate held.
-        outcome: The task's outcome label.
-        duration_s: Trial time at the end, in [s].
-        subtasks: Subtask name -> reached.
-        metrics: The task's metrics at the end.
-        events: Loop events, dicts {t, kind, detail}.
-        ticks: The tick log, one array per column (see ``server.control.loop.TickLog``).
-        mode_labels: HUD names of the map's modes.
-        started_at: Wall-clock start, in [s] since the epoch.
-        ended_at: Wall-clock end, in [s] since the epoch.
-        demo: For ``record_demo`` specs, the episode arrays ``t``, ``q``, ``qdot``, ``gripper``,
-            ``ee_pos`` (see ``server.sim.demos``), else None.
-        number: The session's count of results so far, this one included (1, 2, ...).
-        timing: The simulation thread's pacing over the trial (None for a trial not run live):
-            ``ticks`` run, ``missed_ticks`` (finished after their deadline), ``skipped_ticks``
-            (dropped to catch up), ``wall_s``, ``real_time_factor`` (trial time over wall time),
-            ``rate_hz``, ``input_to_pose_ms`` (each move from rest: message received to the
-            first pose frame pushed with it) and ``missed_at_s`` (the trial time of each missed
-            tick, the first 500).
-    """
-
-    key: str
-    spec: TrialSpec
-    end_reason: str
-    interruption: Interruption | None
-    success: bool
-    outcome: str
-    duration_s: float
-    subtasks: dict[str, bool]
-    metrics: dict[str, float]
-    events: list[dict[str, Any]]
-    ticks: dict[str, np.ndarray]
-    mode_labels: list[str]
-    started_at: float
-    ended_at: float
-    demo: dict[str, np.ndarray] | None = None
-    number: int = 0
-    timing: dict[str, Any] | None = None
-
-    @property
-    def interrupted(self) -> bool:
-        return self.interruption is not None
-
-    @classmethod
-    def from_loop(
-        cls,
-        spec: TrialSpec,
-        loop: ControlLoop,
-        *,
-        interruption: Interruption | None,
-        mode_labels: list[str],
-        started_at: float,
-        ticks: dict[str, np.ndarray],
-        demo: dict[str, np.ndarray] | None = None,
-        number: int = 0,
-        timing: dict[str, Any] | None = None,
-    ) -> TrialResult:
-        """The result of the trial that ``loop`` has just ended (its status and events as they stand)."""
-        status = loop.status
-        return cls(
-            key=spec.key,
-            spec=spec,
-            end_reason=status.end_reason or "aborted",
-            interruption=interruption,
-            success=bool(status.success) and interruption is None,
-            outcome=status.outcome,
-            duration_s=float(status.trial_time_s),
-            subtasks=dict(status.subtasks),
-            metrics=dict(status.metrics),
-            events=[e.as_dict() for e in loop.events],
-            ticks=ticks,
-            mode_labels=mode_labels,
-            started_at=started_at,
-            ended_at=time.time(),
-            demo=demo,
-            number=number,
-            timing=timing,
-        )
-
-
-@dataclass(frozen=True)
-class SceneInfo:
-    """What callers outside the simulation need of the loaded scene.
-
-    Attributes:
-        robot_name: Registered robot name.
-        joint_names: The arm's joints, in order.
-        q_home: The arm's home configuration in [rad], shape (n,).
-    """
-
-    robot_name: str
-    joint_names: list[str]
-    q_home: np.ndarray
-
-
-@dataclass
-class TimingStats:
-    """The simulation thread's pacing record since :meth:`LiveSession.start` (or the last reset)."""
-
-    ticks: int = 0
-    missed: int = 0
-    skipped: int = 0
-    active_wall_s: float = 0.0
-    segment_start: float | None = None
-    tick_total_s: float = 0.0
-    tick_max_s: float = 0.0
-    lateness_max_s: float = 0.0
-    tick_samples: list[float] = field(default_factory=list)
-    keep_samples: bool = False
-
-    def reset(self, now: float) -> None:
-        self.ticks = self.missed = self.skipped = 0
-        self.active_wall_s = 0.0
-        self.segment_start = None
-        self.tick_total_s = self.tick_max_s = self.lateness_max_s = 0.0
-        self.tick_samples = []
-
-    def wall_s(self, now: float) -> float:
-        """Wall time spent ticking (idle spells excluded), in [s]."""
-        current = 0.0 if self.segment_start is None else now - self.segment_start
-        return self.active_wall_s + current
-
-    def real_time_factor(self, tick_s: float, now: float) -> float:
-        """Simulated time over wall time while ticking (1.0 when on schedule)."""
-        wall = self.wall_s(now)
-        return self.ticks * tick_s / wall if wall > 0 else math.nan
-
-
-def build_action_map(spec: TrialSpec, robot: str) -> ActionMap:
-    """The spec's action map for ``robot``: a registered map built from its config, or a learned
-    map loaded from its checkpoint (the config's fields then override what the checkpoint allows,
-    such as the number of modes). The numpy backend runs the learned maps: no torch on the tick."""
-    if spec.checkpoint is None:
-        return make_action_map(spec.map, robot, spec.config)
-    from models import load_action_map
-
-    action_map = load_action_map(spec.checkpoint, robot=robot, overrides=dict(spec.config or {}) or None)
-    if action_map.name != spec.map:
-        raise LiveSessionError(
-            f"checkpoint {spec.checkpoint!r} holds a {action_map.name!r} map, but the trial asks for {spec.map!r}"
-        )
-    return action_map
-
-
-class _Prepared:
-    """A loaded trial: its scene, map, loop and per-trial bookkeeping."""
-
-    def __init__(self, spec: TrialSpec, rate_hz: float) -> None:
-        self.spec = spec
-        self.scene = Scene(spec.task, spec.robot)
-        self.action_map = build_action_map(spec, self.scene.robot_name)
-        config = LoopConfig(rate_hz=rate_hz, time_limit_s=spec.time_limit_s)
-        self.loop = ControlLoop(self.scene, self.action_map, config=config, seed=spec.seed)
-        # A learned map's own mode names ("PC 1-2") would tell a participant which map they use;
-        # they see neutral numbers instead. The engineered maps' names ("x-y") say what the stick does.
-        if spec.checkpoint is None:
-            self.mode_labels = list(self.action_map.mode_labels())
-        else:
-            self.mode_labels = [f"mode {i + 1}" for i in range(self.action_map.n_modes)]
-        self.started_at: float | None = None
-        self.started_monotonic: float | None = None
-        #: How the last attempt on this load ended (for the HUD), or None.
-        self.last_end: dict[str, Any] | None = None
-        self.result: TrialResult | None = None
-        self.demo_rows: list[np.ndarray] = []
-        #: The session's (ticks, missed, skipped, perf_counter) when the running attempt started.
-        self.timing_start: tuple[int, int, int, float] | None = None
-        #: Input-to-pose latencies of the running attempt, in [s].
-        self.latencies: list[float] = []
-        #: Trial times [s] of the running attempt's ticks that missed their deadline (the first 500).
-        self.missed_at: list[float] = []
 
 
 class LiveSession:
@@ -283,8 +70,6 @@ class LiveSession:
             without one they run on the thread that ended the trial.
         stream: Start a viser server (False for headless use and tests of the loop alone).
         max_catch_up: Ticks the thread may run back to back to catch up before skipping ahead.
-        start_button: The input's start button starts and ends trials here. A web server that must
-            record a trial before it starts turns this off and calls :meth:`start_trial` itself.
         confirm_delivery: The HUD shows a result as saved only once :meth:`mark_delivered` says so
             (for a session whose ``on_trial_end`` only forwards results to another process).
         observe: The snapshot carries the ``observation`` a simulated participant acts on (the
@@ -303,7 +88,6 @@ class LiveSession:
         executor: Executor | None = None,
         stream: bool = True,
         max_catch_up: int = 5,
-        start_button: bool = True,
         confirm_delivery: bool = False,
         observe: bool = False,
     ) -> None:
@@ -316,7 +100,6 @@ class LiveSession:
         self.executor = executor
         self.stream = stream
         self.max_catch_up = int(max_catch_up)
-        self.start_button = start_button
         self.confirm_delivery = confirm_delivery
         self.observe = observe
         self.input = InputChannel(watchdog_s=watchdog_s)
@@ -324,21 +107,18 @@ class LiveSession:
         self.streamer: SceneStreamer | None = None
         self.viewer_port: int | None = None
         self._lock = threading.RLock()
-        self._prepared: _Prepared | None = None
+        self._prepared: LoadedTrial | None = None
         self._connections = 0
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
         self._wake = threading.Event()
-        self._snapshot: dict[str, Any] = {"state": "idle"}
+        self._snapshot: SessionSnapshot = IDLE
         self._tick_in_session = 0
         self._result_count = 0
         self.last_error: str | None = None
         #: Wall time [s, perf_counter] at which the last pose frame was pushed.
         self.last_push_at: float | None = None
-        #: Input-to-pose latencies in [s]: from receiving a message that moves the stick off rest
-        #: to pushing the first pose frame computed with it (the last 1000).
-        self.latencies: collections.deque[float] = collections.deque(maxlen=1000)
-        self._move_received_at: float | None = None
+        self._latency = LatencyProbe()
         self.on_push: Callable[[LiveSession], None] | None = None
 
     # ---------------------------------------------------------------------------------------------
@@ -373,7 +153,7 @@ class LiveSession:
 
         Compiling the scene takes tens of milliseconds; it happens outside the tick lock.
         """
-        prepared = _Prepared(spec, self.rate_hz)
+        prepared = LoadedTrial(spec, self.rate_hz)
         with self._lock:
             self._interrupt("experimenter")
             self._prepared = prepared
@@ -448,7 +228,7 @@ class LiveSession:
             prepared.loop.start_trial()
             prepared.started_at = time.time()
             prepared.started_monotonic = time.monotonic()
-            prepared.demo_rows = []
+            prepared.demo = DemoTrace()
             prepared.last_end = None
             timing = self.timing
             prepared.timing_start = (timing.ticks, timing.missed, timing.skipped, time.perf_counter())
@@ -497,23 +277,13 @@ class LiveSession:
         self._finish(prepared, interruption=why)
         return True
 
-    def _finish(self, prepared: _Prepared, *, interruption: Interruption | None) -> None:
+    def _finish(self, prepared: LoadedTrial, *, interruption: Interruption | None) -> None:
         """Collect the ended trial's result and hand it on; the caller holds the lock."""
         loop = prepared.loop
         status = loop.status
         log = loop.log
         loop.log = TickLog(prepared.scene)  # the finished log goes to the worker whole
-        demo = None
-        if prepared.spec.record_demo and prepared.demo_rows:
-            rows = np.asarray(prepared.demo_rows)
-            n = prepared.scene.robot.n_joints
-            demo = {
-                "t": rows[:, 0],
-                "q": rows[:, 1 : 1 + n],
-                "qdot": rows[:, 1 + n : 1 + 2 * n],
-                "gripper": rows[:, 1 + 2 * n],
-                "ee_pos": rows[:, 2 + 2 * n : 5 + 2 * n],
-            }
+        demo = prepared.demo.episode(prepared.scene.robot.n_joints) if prepared.spec.record_demo else None
         result = TrialResult.from_loop(
             prepared.spec,
             loop,
@@ -547,39 +317,30 @@ class LiveSession:
         else:
             deliver()
 
-    def _trial_timing(self, prepared: _Prepared, duration_s: float) -> dict[str, Any] | None:
+    def _trial_timing(self, prepared: LoadedTrial, duration_s: float) -> dict[str, Any] | None:
         """The pacing record of the attempt that just ended (see :attr:`TrialResult.timing`)."""
         if prepared.timing_start is None:
             return None
-        ticks, missed, skipped, started = prepared.timing_start
-        timing = self.timing
-        wall = time.perf_counter() - started
-        return {
-            "ticks": timing.ticks - ticks,
-            "missed_ticks": timing.missed - missed,
-            "skipped_ticks": timing.skipped - skipped,
-            "wall_s": round(wall, 4),
-            "real_time_factor": round(duration_s / wall, 4) if wall > 0 else None,
-            "rate_hz": self.rate_hz,
-            "input_to_pose_ms": [round(1000.0 * x, 3) for x in prepared.latencies],
-            "missed_at_s": list(prepared.missed_at),
-        }
+        return attempt_timing(
+            self.timing, prepared.timing_start, duration_s=duration_s, rate_hz=self.rate_hz,
+            latencies_s=prepared.latencies, missed_at_s=prepared.missed_at,
+        )
 
     def mark_delivered(self, number: int, *, saved: bool) -> None:
         """Record that result ``number`` was stored (``saved``) or that storing it failed."""
         with self._lock:
             prepared = self._prepared
             last_end = prepared.last_end if prepared is not None else None
-            if last_end is not None and last_end["number"] == number:
-                prepared.last_end = {**last_end, "saved": saved, "error": not saved}
+            if last_end is not None and last_end.number == number:
+                prepared.last_end = last_end.delivered(saved=saved)
                 self._update_snapshot()
 
     # ---------------------------------------------------------------------------------------------
     # What the HUD and the dashboard see.
 
-    def snapshot(self) -> dict[str, Any]:
-        """The latest HUD state (a fresh dict each call; refreshed every few ticks)."""
-        return dict(self._snapshot)
+    def snapshot(self) -> SessionSnapshot:
+        """The latest HUD state (immutable; refreshed every few ticks)."""
+        return self._snapshot
 
     def scene_info(self) -> SceneInfo | None:
         """The loaded scene's robot, or None with nothing loaded."""
@@ -619,7 +380,7 @@ class LiveSession:
             "viewer_clients": self.viewer_clients(),
             "watchdog_trips": self.input.watchdog_trips,
             "messages": self.input.messages,
-            "latencies_s": list(self.latencies),
+            "latencies_s": list(self._latency.latencies),
             "last_error": self.last_error,
         }
 
@@ -629,63 +390,22 @@ class LiveSession:
             prepared = self._prepared
             return None if prepared is None else prepared.scene.arm_q()
 
+    @property
+    def latencies(self) -> collections.deque[float]:
+        """Input-to-pose latencies in [s] (the last 1000; see :mod:`server.live.latency`)."""
+        return self._latency.latencies
+
     def _update_snapshot(self, last_result: TrialResult | None = None) -> None:
         prepared = self._prepared
         if prepared is None:
-            self._snapshot = {"state": "idle", "connected": self.connected}
+            self._snapshot = SessionSnapshot(state="idle", connected=self.connected)
             return
-        status = prepared.loop.status
-        if status.trial_active:
-            state: SessionState = "running"
-        elif prepared.result is not None:
-            state = "ended"
-        else:
-            state = "ready"
-        mode = int(prepared.loop.mode)
-        snapshot = {
-            "state": state,
-            "key": prepared.spec.key,
-            "label": prepared.spec.label,
-            "connected": self.connected,
-            "time_left_s": round(
-                float(status.time_left_s if status.trial_active else prepared.loop.time_limit_s), 2
-            )
-            if state != "ended"
-            else 0.0,
-            "time_limit_s": float(prepared.loop.time_limit_s),
-            "trial_time_s": round(float(status.trial_time_s), 2),
-            "mode": mode,
-            "n_modes": int(prepared.loop.n_modes),
-            "mode_label": prepared.mode_labels[mode] if prepared.loop.n_modes > 1 else None,
-            "subtasks": [{"name": name, "done": bool(done)} for name, done in status.subtasks.items()]
-            if status.subtasks
-            else [{"name": name, "done": False} for name in prepared.scene.task.subtask_names],
-            "allow_reset": prepared.spec.allow_reset,
-            "resets": sum(1 for e in prepared.loop.events if e.kind.startswith("reset")) if status.trial_active else 0,
-        }
-        if self.observe:
-            # What a simulated participant observes in place of the rendered scene: the arm's
-            # measured and target joint positions in [rad] and the seed of the current episode.
-            snapshot["observation"] = {
-                "q": [round(float(v), 5) for v in prepared.scene.arm_q()],
-                "q_target": [round(float(v), 5) for v in prepared.loop.q_target],
-                "episode_seed": int(prepared.loop.episode_seed),
-            }
         if last_result is not None:
-            prepared.last_end = {
-                "number": last_result.number,
-                "key": last_result.key,
-                "reason": last_result.end_reason,
-                "interrupted": last_result.interrupted,
-                "interruption": last_result.interruption,
-                "success": last_result.success,
-                "outcome": last_result.outcome,
-                "saved": False,
-                "error": False,
-            }
-        if prepared.last_end is not None:
-            snapshot["last_end"] = dict(prepared.last_end)
-        self._snapshot = snapshot
+            prepared.last_end = TrialEnd.of(last_result)
+        self._snapshot = trial_snapshot(
+            prepared.spec, prepared.loop, prepared.scene, prepared.mode_labels, ended=prepared.result is not None,
+            connected=self.connected, observe=self.observe, last_end=prepared.last_end,
+        )
 
     # ---------------------------------------------------------------------------------------------
     # The simulation thread.
@@ -751,18 +471,10 @@ class LiveSession:
             loop = prepared.loop
             channel = self.input
             now = time.monotonic()
-            if self.start_button and channel.take_press("start"):
-                if loop.status.trial_active:
-                    self.end_trial()
-                elif prepared.result is None and self.connected:
-                    self.start_trial()
             command = channel.next_command(now)
             # The first tick of a move from rest, and any button press, is streamed at once rather
             # than at the next regular frame: that is the latency a participant feels.
-            urgent = bool(command.mode or command.reset)
-            if command.axes != (0.0, 0.0) and channel.first_move_at is not None:
-                self._move_received_at, channel.first_move_at = channel.first_move_at, None
-                urgent = True
+            urgent = self._latency.on_command(command, channel) or bool(command.mode or command.reset)
             if not prepared.spec.allow_reset and command.reset:
                 command = Command(axes=command.axes, gripper=command.gripper, mode=command.mode)
             was_active = loop.status.trial_active
@@ -770,18 +482,7 @@ class LiveSession:
                 q_before = loop.q_target.copy()
             loop.tick(command)
             if prepared.spec.record_demo and was_active and loop.status.trial_active:
-                n_events = sum(1 for e in loop.events if e.kind.startswith("reset"))
-                if n_events == 0:  # a reset breaks the episode's continuity: record up to it only
-                    row = np.concatenate(
-                        [
-                            [loop.status.trial_time_s],
-                            q_before,
-                            (loop.q_target - q_before) * self.rate_hz,
-                            [command.gripper],
-                            prepared.scene.ee_position(),
-                        ]
-                    )
-                    prepared.demo_rows.append(row)
+                prepared.demo.record(loop, q_before, command, self.rate_hz)
             if was_active and not loop.status.trial_active:
                 self._finish(prepared, interruption=None)
             elif loop.status.trial_active:
@@ -798,12 +499,9 @@ class LiveSession:
             if push:
                 self.streamer.push()
                 self.last_push_at = time.perf_counter()
-                if self._move_received_at is not None:
-                    latency = time.monotonic() - self._move_received_at
-                    self.latencies.append(latency)
-                    if loop.status.trial_active:
-                        prepared.latencies.append(latency)
-                    self._move_received_at = None
+                latency = self._latency.on_push()
+                if latency is not None and loop.status.trial_active:
+                    prepared.latencies.append(latency)
         if push and self.on_push is not None:
             self.on_push(self)
 

@@ -1,4 +1,5 @@
-"""A live session in its own process, behind the same interface as :class:`LiveSession`.
+"""A live session in its own process, behind the same interface as :class:`LiveSession`
+(:class:`~server.live.contract.SessionHandle`).
 
 Python runs one thread at a time per process. A session costs about 0.13 of a core (100 ticks of
 physics, 50 pose frames and their serialisation per second), so six or seven sessions saturate one
@@ -32,17 +33,15 @@ from collections.abc import Callable
 from concurrent.futures import Executor, Future, ThreadPoolExecutor
 from typing import Any
 
+import numpy as np
+
 from server.control.loop import Command
 from server.live.input import InputSample
-from server.live.session import (
-    LiveSession,
-    LiveSessionError,
-    SceneInfo,
-    StreamStats,
-    TimingStats,
-    TrialResult,
-    TrialSpec,
-)
+from server.live.pacing import TimingStats
+from server.live.session import LiveSession
+from server.live.snapshot import IDLE, SessionSnapshot
+from server.live.streaming import StreamStats
+from server.live.trial import Interruption, LiveSessionError, SceneInfo, TrialResult, TrialSpec
 
 PRELOAD = ["server.live.session", "server.live.worker", "viser", "mujoco", "models"]
 PUBLISH_INTERVAL_S = 0.1
@@ -165,14 +164,14 @@ class RemoteInput:
 
 
 class SessionProcess:
-    """A :class:`LiveSession` in a child process; same methods, same arguments.
+    """A :class:`LiveSession` in a child process; same interface (:class:`~server.live.contract.SessionHandle`).
 
     Args:
         session_id: Unique id.
         on_trial_end: Called with each :class:`TrialResult` on ``executor`` (in this process).
         executor: Where ``on_trial_end`` runs; a private one-thread pool when None.
         **options: :class:`LiveSession` options (``rate_hz``, ``stream_every``, ``watchdog_s``,
-            ``interrupt_after_s``, ``stream``, ``max_catch_up``, ``start_button``).
+            ``interrupt_after_s``, ``stream``, ``max_catch_up``, ``observe``).
     """
 
     def __init__(
@@ -196,7 +195,7 @@ class SessionProcess:
         self._local_error: str | None = None
         self._spec: TrialSpec | None = None
         self._scene_info: SceneInfo | None = None
-        self._snapshot: dict[str, Any] = {"state": "idle"}
+        self._snapshot: SessionSnapshot = IDLE
         self._counters: dict[str, Any] = {}
         self._connections = 0
         self._send_lock = threading.Lock()
@@ -362,16 +361,16 @@ class SessionProcess:
     def reset_episode(self) -> None:
         self._call("reset_episode")
 
-    def interrupt_trial(self, why: str) -> bool:
+    def interrupt_trial(self, why: Interruption) -> bool:
         try:
             return bool(self._call("interrupt_trial", why))
         except LiveSessionError:
             return False
 
-    def snapshot(self) -> dict[str, Any]:
-        return dict(self._snapshot)
+    def snapshot(self) -> SessionSnapshot:
+        return self._snapshot
 
-    def arm_q(self):
+    def arm_q(self) -> np.ndarray | None:
         return self._call("arm_q")
 
     def counters(self) -> dict[str, Any]:

@@ -5,7 +5,7 @@ Each participant is enrolled (and marked simulated), opens a session, and works 
 step of its plan until none is left, using the same service calls as the participant pages: page
 steps complete, trial steps begin, run in the control loop driven by a
 :class:`~server.pilot.participant.SimulatedParticipant`, and store their tick batches, events and
-end through :func:`server.web.flow.store_result`; survey steps are answered by
+end through :func:`server.services.participation.store_result`; survey steps are answered by
 :mod:`server.pilot.surveys`.
 """
 
@@ -19,13 +19,14 @@ from pathlib import Path
 import numpy as np
 
 from server.control.loop import ControlLoop, LoopConfig
+from server.live.loaded import build_action_map
+from server.live.trial import TrialResult
 from server.pilot.participant import ParticipantSkill, run_simulated_trial
 from server.pilot.surveys import TrialSummary, answer_survey_step
 from server.protocols import load_protocol
-from server.services import audit, enrolment, runs, studies
+from server.services import audit, enrolment, participation, runs, studies
 from server.sim.scene import Scene
 from server.storage import make_engine, make_session_factory, upgrade
-from server.web import flow
 
 
 @dataclass
@@ -100,24 +101,24 @@ def _run_participant(db, factory, participant, report, checkpoint_dir, skill, se
     session = runs.open_session(db, participant)
     block_trials: dict[int, list[TrialSummary]] = defaultdict(list)
     while True:
-        view = flow.participant_view(db, participant)
+        view = participation.participant_view(db, participant)
         step = view.step
         if step is None:
             break
         if step.kind in ("consent", "instructions"):
-            runs.complete_step(db, participant, step.key, idempotency_key=flow.new_idempotency_key())
+            runs.complete_step(db, participant, step.key, idempotency_key=participation.new_idempotency_key())
             continue
         if step.kind == "survey":
             answers = answer_survey_step(step, block_trials[step.block_position], rng)
-            runs.submit_survey(db, participant, step.key, answers, idempotency_key=flow.new_idempotency_key())
+            runs.submit_survey(db, participant, step.key, answers, idempotency_key=participation.new_idempotency_key())
             continue
-        attempt = flow.next_attempt(db, participant, step.key)
-        spec = flow.trial_spec(view, attempt=attempt, checkpoint_dir=checkpoint_dir)
+        attempt = runs.next_attempt(db, participant, step.key)
+        spec = participation.trial_spec(view, attempt=attempt, checkpoint_dir=checkpoint_dir)
         trial = runs.begin_trial(
-            db, participant, step.key, idempotency_key=flow.new_idempotency_key(), session_id=session.id
+            db, participant, step.key, idempotency_key=participation.new_idempotency_key(), session_id=session.id
         )
         result, time_limit_s = _simulate(spec, skill)
-        flow.store_result(factory, trial.id, result)
+        participation.store_result(factory, trial.id, result)
         db.expire_all()
         report.trials += 1
         report.simulated_s += result.duration_s
@@ -134,8 +135,6 @@ def _run_participant(db, factory, participant, report, checkpoint_dir, skill, se
 def _simulate(spec, skill: ParticipantSkill | None):
     """Run one trial spec with a simulated participant (seeded by the spec's seed, as the scene
     is); returns a live-session style result and the time limit that applied, in [s]."""
-    from server.live.session import TrialResult, build_action_map
-
     scene = Scene(spec.task, spec.robot)
     action_map = build_action_map(spec, scene.robot_name)
     loop = ControlLoop(scene, action_map, config=LoopConfig(time_limit_s=spec.time_limit_s), seed=spec.seed)

@@ -51,6 +51,7 @@ from server.live.bench import free_port, load_average, percentiles
 from server.pilot.participant import ParticipantSkill, SimulatedParticipant
 from server.pilot.surveys import TrialSummary, answer_survey_step
 from server.protocols import load_protocol
+from server.services import participation, runs
 from server.sim.kinematics import RobotKinematics
 from server.sim.scene import Scene
 from server.sim.tasks.base import Waypoint
@@ -97,7 +98,7 @@ class RemoteWorld:
     """
 
     def __init__(self, spec, *, rate_hz: float = SEND_RATE_HZ, clock=time.monotonic) -> None:
-        from server.live.session import build_action_map
+        from server.live.loaded import build_action_map
 
         self.scene = Scene(spec.task, spec.robot)
         self.robot_name = self.scene.robot_name
@@ -269,11 +270,9 @@ class _Participant:
         import websockets.asyncio.client
         import websockets.exceptions
 
-        from server.web import flow
-
         pilot = self.pilot
         self.attempts[step.key] += 1
-        spec = flow.trial_spec(view, attempt=self.attempts[step.key], checkpoint_dir=pilot.checkpoint_dir)
+        spec = participation.trial_spec(view, attempt=self.attempts[step.key], checkpoint_dir=pilot.checkpoint_dir)
         world = await asyncio.to_thread(RemoteWorld, spec)
         participant = SimulatedParticipant(
             world, seed=zlib.crc32(f"{self.seed}:{step.key}:{self.attempts[step.key]}".encode()),
@@ -449,25 +448,18 @@ class _RealtimePilot:
 
     def completed_trial(self, participant_id: int, step_key: str) -> TrialSummary:
         """The stored outcome of a finished trial step, as the surveys are synthesized from it."""
-        from sqlalchemy import select
-
-        from server.storage.models import Trial
-
         with self.factory() as db:
-            trial = db.scalar(select(Trial).where(
-                Trial.participant_id == participant_id, Trial.step_key == step_key, Trial.status == "completed"
-            ))
+            trial = runs.completed_trial(db, participant_id, step_key)
             if trial is None:
                 raise RealtimePilotError(f"trial step {step_key!r} ended but no completed trial is stored")
             return TrialSummary(trial.condition, bool(trial.success), float(trial.duration_s or 0.0), trial.time_limit_s)
 
     def view(self, participant_id: int):
         from server.storage.models import Participant
-        from server.web import flow
 
         with self.factory() as db:
             participant = db.get(Participant, participant_id)
-            view = flow.participant_view(db, participant)
+            view = participation.participant_view(db, participant)
             _ = participant.study.seed  # loaded while the session is open
             return view
 

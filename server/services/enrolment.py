@@ -84,7 +84,7 @@ def enroll(
             raise EnrolmentClosedError(f"enrolment of study {study.name!r} is {study.enrolment}")
         version = latest_version(db, study)
         protocol = version_protocol(version)
-        counts = _cohort_counts(db, study)
+        counts = cohort_counts(db, study)
         next_slot = _next_slots(db, study)
         for _ in range(n):
             cohort = choose_cohort(protocol, counts, site=site)
@@ -130,7 +130,8 @@ def enroll(
     return created
 
 
-def _cohort_counts(db: Session, study: Study) -> dict[str, CohortCount]:
+def cohort_counts(db: Session, study: Study) -> dict[str, CohortCount]:
+    """Each cohort's allocated and completed participants (cohorts without any are absent)."""
     rows = db.execute(
         select(
             Participant.cohort,

@@ -395,11 +395,27 @@ def interrupt_trial(db: Session, trial: Trial, *, timing: Mapping[str, Any] | No
     return trial
 
 
-def get_trial(db: Session, participant: Participant, trial_id: int) -> Trial:
+def trial_by_id(db: Session, trial_id: int) -> Trial:
+    """The trial row ``trial_id``; raises ``LookupError`` when there is none."""
     trial = db.get(Trial, trial_id)
-    if trial is None or trial.participant_id != participant.id:
-        raise NotFoundError(f"no trial {trial_id} for this participant")
+    if trial is None:
+        raise LookupError(f"no trial {trial_id}")
     return trial
+
+
+def next_attempt(db: Session, participant: Participant, step_key: str) -> int:
+    """The attempt number the next begin of ``step_key`` will get (1 for the first)."""
+    top = db.scalar(
+        select(func.max(Trial.attempt)).where(Trial.participant_id == participant.id, Trial.step_key == step_key)
+    )
+    return int(top or 0) + 1
+
+
+def completed_trial(db: Session, participant_id: int, step_key: str) -> Trial | None:
+    """The completed attempt at a trial step, or None."""
+    return db.scalar(select(Trial).where(
+        Trial.participant_id == participant_id, Trial.step_key == step_key, Trial.status == "completed"
+    ))
 
 
 def submit_survey(

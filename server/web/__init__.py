@@ -1,5 +1,9 @@
 """The participant web experience and the experimenter dashboard.
 
+The pages (:mod:`.participant`, :mod:`.dashboard`) sit on :mod:`.runtime` (each participant's live
+session and storage glue) and :mod:`.input_pump` (the one controller-socket loop, owner of the
+start button); the use cases they share with the pilots are :mod:`server.services.participation`.
+
 Two calls plug it into the application factory:
 
 * :func:`include_web` adds the routers (participant pages under ``/p/<token>``, the dashboard under

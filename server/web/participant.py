@@ -23,35 +23,37 @@ import contextlib
 import json
 import logging
 import math
-import time
 from typing import Any
 
 from fastapi import APIRouter, Request, WebSocket
 from fastapi.responses import RedirectResponse, Response
 from starlette.concurrency import run_in_threadpool
-from starlette.websockets import WebSocketDisconnect, WebSocketState
+from starlette.websockets import WebSocketState
 
 from server.errors import TeleopStudyError
-from server.live.input import InputRejected, RateLimiter, parse_input
 from server.live.manager import SessionLimitError
-from server.live.proxy import relay_viewer, viewer_html
-from server.control.loop import Command
+from server.live.proxy import relay_viewer
+from server.live.snapshot import SessionSnapshot
 from server.protocols import SurveyAnswerError, get_instrument
 from server.protocols.instruments import TLX_SUBSCALES
+from server.services import participation as flow  # the participant-flow use cases
 from server.services import runs
 from server.services.errors import ConflictError, NotFoundError
 from server.sim.tasks import get_task
 from server.storage.models import Participant
-from server.web import flow
-from server.web.rendering import VIEWER_CSP, origin_allowed, read_form, render, static_response
-from server.web.runtime import WebRuntime
+from server.web.input_pump import pump_input
+from server.web.rendering import origin_allowed, read_form, render, static_response, viewer_response
+from server.web.runtime import ParticipantBinding, WebRuntime
 
 log = logging.getLogger(__name__)
 
 MAX_FORM_BYTES = 64 * 1024
 STATUS_INTERVAL_S = 0.1
-#: Close an input connection that sends this many messages above the rate limit.
-MAX_DROPPED = 600
+#: The snapshot fields the participant's HUD may see (neutral labels and progress only).
+HUD_FIELDS = ("state", "label", "connected", "time_left_s", "time_limit_s", "mode", "n_modes",
+              "mode_label", "subtasks", "allow_reset", "key")
+#: The fields of how the last attempt ended that the HUD may see.
+HUD_END_FIELDS = ("key", "reason", "interrupted", "interruption", "success", "saved", "error")
 
 router = APIRouter(include_in_schema=False)
 
@@ -300,20 +302,6 @@ def viewer_page(token: str, request: Request) -> Response:
     return viewer_response(request)
 
 
-def viewer_response(request: Request) -> Response:
-    """viser's client page (gzipped when the browser accepts it)."""
-    raw, gzipped = viewer_html()
-    headers = {
-        "Content-Security-Policy": VIEWER_CSP,
-        "X-Content-Type-Options": "nosniff",
-        "Referrer-Policy": "same-origin",
-        "Cache-Control": "private, max-age=3600",
-    }
-    if "gzip" in request.headers.get("accept-encoding", ""):
-        return Response(gzipped, media_type="text/html; charset=utf-8", headers={**headers, "Content-Encoding": "gzip"})
-    return Response(raw, media_type="text/html; charset=utf-8", headers=headers)
-
-
 async def _participant_for_socket(websocket: WebSocket, token: str) -> Participant | None:
     runtime = _runtime(websocket)
     if not origin_allowed(websocket, runtime.settings.public_base_url):
@@ -397,37 +385,9 @@ async def input_socket(websocket: WebSocket, token: str) -> None:
 
     # Simulated participants (pilot runs) also receive the observation that replaces the scene.
     sender = asyncio.create_task(_send_status(websocket, runtime, binding, observe=bool(participant.simulated)))
-    limiter = RateLimiter(rate_hz=120.0, burst=40.0)
-    held_start = False
     try:
-        while True:
-            message = await websocket.receive()
-            if message["type"] == "websocket.disconnect":
-                break
-            raw = message.get("text")
-            if raw is None:
-                raw = message.get("bytes") or b""
-            received_at = time.monotonic()
-            if not limiter.allow():
-                if limiter.dropped > MAX_DROPPED:
-                    await websocket.close(code=1008, reason="too many messages")
-                    break
-                continue
-            try:
-                parsed = parse_input(raw)
-            except InputRejected as exc:
-                await websocket.send_text(json.dumps({"type": "rejected", "reason": str(exc)}))
-                continue
-            command = parsed.command()
-            session.input.submit(
-                Command(axes=command.axes, gripper=command.gripper, mode=command.mode, reset=command.reset),
-                received_at=received_at,
-            )
-            if command.start and not held_start:
-                await _start_or_finish(runtime, binding)
-            held_start = command.start
-    except WebSocketDisconnect:
-        pass
+        # A trial begins only once its attempt is recorded: the start button begins it through the runtime.
+        await pump_input(websocket, session, begin=lambda: runtime.begin_trial(binding))
     finally:
         sender.cancel()
         with contextlib.suppress(asyncio.CancelledError, Exception):
@@ -439,38 +399,26 @@ async def input_socket(websocket: WebSocket, token: str) -> None:
             await run_in_threadpool(runtime.close_visit, visit_id)
 
 
-async def _start_or_finish(runtime: WebRuntime, binding) -> None:
-    state = binding.session.snapshot().get("state")
-    try:
-        if state == "ready":
-            await runtime.begin_trial(binding)
-        elif state == "running":
-            binding.session.end_trial()
-    except TeleopStudyError as exc:
-        log.warning("start/finish refused: %s", exc)
-
-
-def participant_status(snapshot: dict[str, Any], input_lost: bool, *, observe: bool = False) -> dict[str, Any]:
+def participant_status(snapshot: SessionSnapshot, input_lost: bool, *, observe: bool = False) -> dict[str, Any]:
     """What the HUD may see of a session's snapshot: neutral labels and progress only.
 
     With ``observe`` (a simulated participant's connection, never a person's) the status also
     carries the session's ``observation``: the arm's joint positions and the episode's seed, which
     stand in for the rendered scene that a person looks at.
     """
-    allowed = ("state", "label", "connected", "time_left_s", "time_limit_s", "mode", "n_modes",
-               "mode_label", "subtasks", "allow_reset", "key")
-    status = {key: snapshot[key] for key in allowed if key in snapshot}
-    last_end = snapshot.get("last_end")
-    if last_end is not None and last_end.get("key") == snapshot.get("key"):
-        status["last_end"] = {key: last_end.get(key) for key in
-                              ("key", "reason", "interrupted", "interruption", "success", "saved", "error")}
+    wire = snapshot.to_json()
+    status = {key: wire[key] for key in HUD_FIELDS if key in wire}
+    last_end = snapshot.last_end
+    if last_end is not None and last_end.key == snapshot.key:
+        end = last_end.to_json()
+        status["last_end"] = {key: end[key] for key in HUD_END_FIELDS}
     status["input_lost"] = input_lost
-    if observe and "observation" in snapshot:
-        status["observation"] = snapshot["observation"]
+    if observe and snapshot.observation is not None:
+        status["observation"] = snapshot.observation.to_json()
     return status
 
 
-async def _send_status(websocket: WebSocket, runtime: WebRuntime, binding, *, observe: bool) -> None:
+async def _send_status(websocket: WebSocket, runtime: WebRuntime, binding: ParticipantBinding, *, observe: bool) -> None:
     last = None
     while True:
         snapshot = binding.session.snapshot()

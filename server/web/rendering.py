@@ -17,6 +17,7 @@ from fastapi import HTTPException, Path, Request, Response
 from fastapi.responses import HTMLResponse
 from markupsafe import Markup, escape
 
+from server.live.proxy import viewer_html
 from server.security import same_origin
 from server.storage.models import MAX_ROW_ID
 
@@ -144,3 +145,17 @@ def origin_allowed(request: Request, public_base_url: str | None) -> bool:
     if origin is None:
         return not is_websocket
     return same_origin(origin, request.headers.get("host", ""), public_base_url)
+
+
+def viewer_response(request: Request) -> Response:
+    """viser's client page (gzipped when the browser accepts it), for every scene viewer."""
+    raw, gzipped = viewer_html()
+    headers = {
+        "Content-Security-Policy": VIEWER_CSP,
+        "X-Content-Type-Options": "nosniff",
+        "Referrer-Policy": "same-origin",
+        "Cache-Control": "private, max-age=3600",
+    }
+    if "gzip" in request.headers.get("accept-encoding", ""):
+        return Response(gzipped, media_type="text/html; charset=utf-8", headers={**headers, "Content-Encoding": "gzip"})
+    return Response(raw, media_type="text/html; charset=utf-8", headers=headers)

@@ -1,9 +1,10 @@
 """What the web server keeps about live participants: their session, visit, running trial and socket.
 
 One :class:`WebRuntime` lives in ``app.state.web`` for the app's lifetime (see
-:func:`server.web.lifespan`). It binds each participant who is on a trial page to a
-:class:`~server.live.session.LiveSession` of the shared :class:`~server.live.manager.SessionManager`
-and stores every trial that session finishes.
+:func:`server.web.web_lifespan`). It binds each participant who is on a trial page to a live session
+(:class:`~server.live.contract.SessionHandle`) of the shared
+:class:`~server.live.manager.SessionManager` and stores every trial that session finishes through
+:mod:`server.services.participation`. It also holds the experimenters' demonstration runs.
 """
 
 from __future__ import annotations
@@ -12,18 +13,18 @@ import asyncio
 import logging
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any
 
 from sqlalchemy.orm import Session
 from starlette.concurrency import run_in_threadpool
 from starlette.websockets import WebSocket
 
 from server.core.config import Settings
+from server.live.contract import SessionHandle
 from server.live.manager import SessionManager
-from server.live.session import LiveSession, TrialResult
-from server.services import runs
+from server.live.recording import DemoRecorder
+from server.live.trial import TrialResult
+from server.services import participation, runs
 from server.storage.models import Participant
-from server.web import flow
 
 log = logging.getLogger(__name__)
 
@@ -46,7 +47,7 @@ class ParticipantBinding:
     """
 
     participant_id: int
-    session: LiveSession
+    session: SessionHandle
     visit_id: int | None = None
     trial_id: int | None = None
     socket: WebSocket | None = None
@@ -67,7 +68,8 @@ class WebRuntime:
         self.session_factory = session_factory
         self.manager = manager
         self.bindings: dict[int, ParticipantBinding] = {}
-        self.demo = None  # the demonstration recorder, created by the dashboard on first use
+        #: Each experimenter's demonstration run, by username.
+        self.demos: dict[str, DemoRecorder] = {}
 
     # ---------------------------------------------------------------------------------------------
 
@@ -93,7 +95,6 @@ class WebRuntime:
             session = self.manager.get_or_create(
                 participant_session_key(participant.id),
                 on_trial_end=self._store_callback(participant.id),
-                start_button=False,
                 observe=bool(participant.simulated),  # the observation a simulated participant acts on
             )
             binding = self.bindings.setdefault(participant.id, ParticipantBinding(participant.id, session))
@@ -106,20 +107,20 @@ class WebRuntime:
             reusable = (
                 binding.session.spec is not None
                 and binding.session.spec.key == step.key
-                and snapshot.get("state") in ("ready", "running")
-                and "last_end" not in snapshot
+                and snapshot.state in ("ready", "running")
+                and snapshot.last_end is None
             )
             if not reusable:
-                spec = flow.trial_spec(view, attempt=attempt, checkpoint_dir=self.settings.checkpoint_dir)
+                spec = participation.trial_spec(view, attempt=attempt, checkpoint_dir=self.settings.checkpoint_dir)
                 await run_in_threadpool(binding.session.load, spec)
         return binding
 
-    def _view_and_attempt(self, participant_id: int) -> tuple[flow.ParticipantView, int]:
+    def _view_and_attempt(self, participant_id: int) -> tuple[participation.ParticipantView, int]:
         with self.session_factory() as db:
             participant = db.get(Participant, participant_id)
-            view = flow.participant_view(db, participant)
+            view = participation.participant_view(db, participant)
             step = view.step
-            attempt = flow.next_attempt(db, participant, step.key) if step is not None else 1
+            attempt = runs.next_attempt(db, participant, step.key) if step is not None else 1
             # Touch the relationships the spec needs while the session is open.
             _ = participant.study.seed
             return view, attempt
@@ -130,16 +131,17 @@ class WebRuntime:
         """Record a new attempt at the loaded step, then start it (only while connected)."""
         async with binding.lock:
             session = binding.session
-            if session.snapshot().get("state") != "ready" or not session.connected or session.spec is None:
+            snapshot = session.snapshot()
+            if snapshot.state != "ready" or not session.connected or session.spec is None:
                 return
             spec = session.spec
-            n_modes = session.snapshot().get("n_modes")
+            n_modes = snapshot.n_modes
 
             def begin() -> int:
                 with self.session_factory() as db:
                     participant = db.get(Participant, binding.participant_id)
                     trial = runs.begin_trial(
-                        db, participant, spec.key, idempotency_key=flow.new_idempotency_key(),
+                        db, participant, spec.key, idempotency_key=participation.new_idempotency_key(),
                         session_id=binding.visit_id, n_modes=n_modes, control_rate_hz=session.rate_hz,
                     )
                     return trial.id
@@ -154,12 +156,8 @@ class WebRuntime:
                 raise
 
     def _interrupt_stored(self, trial_id: int) -> None:
-        from server.storage.models import Trial
-
         with self.session_factory() as db:
-            trial = db.get(Trial, trial_id)
-            if trial is not None:
-                runs.interrupt_trial(db, trial)
+            runs.interrupt_trial(db, runs.trial_by_id(db, trial_id))
 
     def _store_callback(self, participant_id: int) -> Callable[[TrialResult], None]:
         def store(result: TrialResult) -> None:
@@ -169,7 +167,7 @@ class WebRuntime:
                 return  # a trial that was never recorded as started (cannot happen via the web)
             if binding is not None:
                 binding.trial_id = None
-            flow.store_result(self.session_factory, trial_id, result)
+            participation.store_result(self.session_factory, trial_id, result)
 
         return store
 
@@ -183,7 +181,3 @@ class WebRuntime:
     def close_visit(self, visit_id: int) -> None:
         with self.session_factory() as db:
             runs.close_session(db, visit_id, reason="disconnected")
-
-    def status(self, participant_id: int) -> dict[str, Any] | None:
-        binding = self.binding(participant_id)
-        return None if binding is None else binding.session.snapshot()

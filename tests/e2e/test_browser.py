@@ -161,7 +161,7 @@ def test_a_trial_driven_by_the_gamepad(site, page, shots):
     page.add_init_script(HIDE_VIEWER_SCRIPT)
 
     press(page, BUTTON_START)
-    wait_until(lambda: session.snapshot()["state"] == "running", message="the trial to start")
+    wait_until(lambda: session.snapshot().state == "running", message="the trial to start")
     until_js(page, "document.getElementById('overlay').hidden")
 
     # Stick up is -1 in the Gamepad API and forward (+1) for the loop: the arm moves.
@@ -172,12 +172,12 @@ def test_a_trial_driven_by_the_gamepad(site, page, shots):
     page.evaluate("window.__pad.setAxes(0, 0)")
 
     press(page, BUTTON_MODE)
-    wait_until(lambda: session.snapshot()["mode"] == 1, message="the mode to switch")
+    wait_until(lambda: session.snapshot().mode == 1, message="the mode to switch")
     until_js(page, "document.getElementById('mode-label').textContent === 'z-yaw'")
     assert page.locator("#mode-count").inner_text() == "(2 of 3)"
 
     press(page, BUTTON_RESET)
-    wait_until(lambda: session.snapshot()["resets"] == 1, message="the reset to be counted")
+    wait_until(lambda: session.snapshot().resets == 1, message="the reset to be counted")
     home = session.scene_info().q_home
     wait_until(lambda: np.abs(session.arm_q() - home).max() < 0.02, message="the arm back at home")
 
@@ -194,7 +194,7 @@ def test_a_trial_driven_by_the_gamepad(site, page, shots):
     assert session.counters()["watchdog_trips"] == trips + 1
     until_js(page, "document.getElementById('input-status').textContent.includes('signal lost')")
     page.evaluate("() => { window.__pad.setAxes(0, 0); WebSocket.prototype.send = window.__send; }")
-    assert session.snapshot()["state"] == "running"
+    assert session.snapshot().state == "running"
 
     page.screenshot(path=str(shots / "04_trial_running.png"))
     press(page, BUTTON_START)  # finish early
@@ -268,7 +268,7 @@ def test_reloading_resumes_at_the_first_unfinished_step(site, page, shots):
     session = session_of(app, person.token)
     until_js(page, "!document.getElementById('intro-start').disabled", timeout_s=30)
     page.click("#intro-start")
-    wait_until(lambda: session.snapshot()["state"] == "running", message="the trial to start")
+    wait_until(lambda: session.snapshot().state == "running", message="the trial to start")
     page.reload()  # a crash or an accidental reload in the middle of the trial
     until_js(page, "!document.getElementById('intro-start').disabled", timeout_s=30)
     assert "Practice · trial 1 of 1" in page.locator(".hud-heading").inner_text()
@@ -285,7 +285,7 @@ def test_reloading_resumes_at_the_first_unfinished_step(site, page, shots):
     wait_until(lambda: attempts() == [(1, "interrupted")], message="the interrupted attempt to be stored")
     # Finish this trial from the page, then leave in the middle of the surveys.
     page.click("#intro-start")
-    wait_until(lambda: session.snapshot()["state"] == "running", message="attempt 2 to start")
+    wait_until(lambda: session.snapshot().state == "running", message="attempt 2 to start")
     time.sleep(0.4)  # let the click's 150 ms button pulse end, so the next press is a new edge
     press(page, BUTTON_START)
     until_js(page, "!document.getElementById('end-continue').disabled", timeout_s=20)
@@ -352,7 +352,7 @@ def test_the_experimenter_watches_and_aborts_a_live_trial(site, page, shots):
         session = session_of(app, person.token)
         page.click("#abort-button")
         until_js(page, "document.getElementById('control-result').textContent === 'abort: done'")
-        wait_until(lambda: (session.snapshot().get("last_end") or {}).get("reason") == "aborted",
+        wait_until(lambda: getattr(session.snapshot().last_end, "reason", None) == "aborted",
                    message="the trial to end as aborted")
         # The same scene, read-only: the observer's own viewer connection through the proxy.
         page.evaluate("() => document.getElementById('hide-viewer').remove()")

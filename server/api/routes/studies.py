@@ -9,7 +9,7 @@ from pathlib import Path
 
 from fastapi import APIRouter, BackgroundTasks, status
 from fastapi.responses import FileResponse
-from sqlalchemy import func, select
+from sqlalchemy import select
 from sqlalchemy.orm import Session
 
 from server.api.deps import ExperimenterUser, ReaderUser, SessionDep, SettingsDep, actor_of
@@ -29,7 +29,7 @@ from server.api.schemas import (
     StudyUpdate,
 )
 from server.core.config import Settings
-from server.protocols import cohort_sequence_count, parse_protocol
+from server.protocols import CohortCount, cohort_sequence_count, parse_protocol
 from server.services import audit, enrolment, runs, studies
 from server.services.export import export_study
 from server.storage.models import Participant, Study
@@ -75,20 +75,12 @@ def get_study(study_ref: str, user: ReaderUser, db: SessionDep) -> StudyDetail:
     """A study by id or name, with its cohorts' allocation counts."""
     study = studies.get_study(db, study_ref)
     protocol = studies.version_protocol(studies.latest_version(db, study))
-    rows = db.execute(
-        select(
-            Participant.cohort,
-            func.count(Participant.id),
-            func.count(Participant.id).filter(Participant.status == "completed"),
-        )
-        .where(Participant.study_id == study.id)
-        .group_by(Participant.cohort)
-    ).all()
-    counts = {cohort: (int(total), int(done)) for cohort, total, done in rows}
+    counts = enrolment.cohort_counts(db, study)
+    none = CohortCount()
     cohorts = [
         CohortPublic(
             name=d.name, site=d.site, target_n=d.target_n,
-            allocated=counts.get(d.name, (0, 0))[0], completed=counts.get(d.name, (0, 0))[1],
+            allocated=counts.get(d.name, none).allocated, completed=counts.get(d.name, none).completed,
             sequences=cohort_sequence_count(protocol, d.name, study.seed),
         )
         for d in protocol.designs()

@@ -1,12 +1,14 @@
-"""The participant's path through the web pages, on top of the run services.
+"""A participant's path through their plan: the use cases the participant pages and both pilots share.
 
-The services (:mod:`server.services.runs`) own the order of steps, idempotency and durability; this
-module adds what the pages need: which page shows the participant's next step and with what neutral
-headings, the :class:`~server.live.session.TrialSpec` of a trial step, and storing a finished live
-trial (its tick log in batches, its events, then its end or its interruption).
+:mod:`server.services.runs` owns the order of steps, idempotency and durability; this module adds
+what a participant's client (the web pages, the headless pilot, the realtime pilot) needs on top:
+their next step with its neutral headings (:class:`ParticipantView`), the
+:class:`~server.live.trial.TrialSpec` of a trial step with its reproducible seed, the number of the
+next attempt, and storing a finished live trial (its tick log in batches, its events, then its end
+or its interruption).
 
-Nothing here reveals a condition: the page context carries only neutral labels; the real map name
-goes into the ``TrialSpec``, which stays on the server.
+Nothing here reveals a condition: the view carries only neutral labels; the real map name goes
+into the ``TrialSpec``, which stays on the server.
 """
 
 from __future__ import annotations
@@ -20,12 +22,12 @@ from pathlib import Path
 import numpy as np
 from sqlalchemy.orm import Session
 
-from server.live.session import TrialResult, TrialSpec
+from server.live.trial import TrialResult, TrialSpec
 from server.protocols import ParticipantPlan, Protocol, Step, from_snapshot, resolve_checkpoint
 from server.protocols.plan import BlockPlan
 from server.services import runs
 from server.services.enrolment import participant_by_token, plan_of
-from server.storage.models import Participant, Trial
+from server.storage.models import Participant
 
 #: Ticks per stored batch (the storage accepts up to 10 000).
 TICK_BATCH = 2000
@@ -134,16 +136,6 @@ def trial_spec(view: ParticipantView, *, attempt: int, checkpoint_dir: Path) -> 
     )
 
 
-def next_attempt(db: Session, participant: Participant, step_key: str) -> int:
-    """The attempt number the next begin of ``step_key`` will get."""
-    from sqlalchemy import func, select
-
-    top = db.scalar(
-        select(func.max(Trial.attempt)).where(Trial.participant_id == participant.id, Trial.step_key == step_key)
-    )
-    return int(top or 0) + 1
-
-
 def store_result(session_factory: Callable[[], Session], trial_id: int, result: TrialResult) -> None:
     """Store a live trial: tick batches, events, then its end (or its interruption).
 
@@ -156,9 +148,7 @@ def store_result(session_factory: Callable[[], Session], trial_id: int, result: 
         for i, e in enumerate(result.events)
     ]
     with session_factory() as db:
-        trial = db.get(Trial, trial_id)
-        if trial is None:
-            raise LookupError(f"no trial {trial_id}")
+        trial = runs.trial_by_id(db, trial_id)
         if trial.status == "interrupted":
             return  # a newer visit already flagged it (the browser reconnected first)
         ticks = result.ticks

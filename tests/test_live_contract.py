@@ -1,0 +1,54 @@
+"""Every live-session implementation provides the whole SessionHandle interface, with its signatures."""
+
+from __future__ import annotations
+
+import inspect
+
+import pytest
+
+from server.live.contract import SessionHandle, SessionInput
+from server.live.input import InputChannel
+from server.live.session import LiveSession
+from server.live.snapshot import IDLE, SessionSnapshot
+from server.live.worker import RemoteInput, SessionProcess
+
+IMPLEMENTATIONS = [LiveSession, SessionProcess]
+
+
+def _members(protocol: type) -> dict[str, object]:
+    names = {name for name in vars(protocol) if not name.startswith("_")} | set(protocol.__annotations__)
+    return {name: inspect.getattr_static(protocol, name, None) for name in sorted(names)}
+
+
+def _parameters(function) -> list[str]:
+    return [p.name for p in inspect.signature(function).parameters.values()]
+
+
+@pytest.mark.parametrize("implementation", IMPLEMENTATIONS, ids=lambda c: c.__name__)
+def test_a_session_implements_every_member_of_the_handle(implementation):
+    instance = implementation("contract", stream=False)
+    for name, member in _members(SessionHandle).items():
+        assert hasattr(instance, name), f"{implementation.__name__} lacks {name!r}"
+        if inspect.isfunction(member):
+            implemented = getattr(implementation, name)
+            assert _parameters(implemented) == _parameters(member), f"{implementation.__name__}.{name}"
+    assert isinstance(instance, SessionHandle)
+    assert isinstance(instance.input, SessionInput)
+    assert isinstance(instance.snapshot(), SessionSnapshot)
+
+
+@pytest.mark.parametrize(
+    "make", [InputChannel, lambda: RemoteInput(SessionProcess("contract"), 0.1)], ids=["InputChannel", "RemoteInput"]
+)
+def test_an_input_implements_every_member_of_the_session_input(make):
+    instance = make()
+    kind = type(instance)
+    for name, member in _members(SessionInput).items():
+        assert hasattr(instance, name), f"{kind.__name__} lacks {name!r}"
+        if inspect.isfunction(member):
+            assert _parameters(getattr(kind, name)) == _parameters(member), f"{kind.__name__}.{name}"
+
+
+def test_the_idle_snapshot_keeps_its_wire_form():
+    assert IDLE.to_json() == {"state": "idle"}
+    assert SessionSnapshot(state="idle", connected=False).to_json() == {"state": "idle", "connected": False}
