@@ -9,7 +9,8 @@ A trial page holds the scene (viser's client, served under ``/p/<token>/viewer/`
 session's loopback-only viser server) and streams the controller over ``/p/<token>/input``:
 
 * browser → server: :class:`~server.live.input.InputMessage` JSON, validated, size-capped and
-  rate-limited; the ``Origin`` header must be this server's;
+  rate-limited by the input pump (:mod:`server.web.input_pump`, which also owns the start button);
+  the ``Origin`` header must be this server's;
 * server → browser: ``{"type": "status", "status": {...}}`` about ten times a second (time left,
   mode label, subtasks, the trial's state and how it ended), with neutral labels only.
 
