@@ -18,7 +18,7 @@ import pytest
 from fastapi.testclient import TestClient
 from sqlalchemy import func, select
 
-from server.api import create_app
+from server.api.app import create_app
 from server.core.config import Settings
 from server.services import accounts, enrolment
 from server.storage import make_engine, make_session_factory, upgrade

@@ -105,7 +105,7 @@ def prepare(settings: Settings, *, demo: bool = True) -> Prepared:
 def cmd_serve(args: argparse.Namespace) -> int:
     import uvicorn
 
-    from server.api import create_app
+    from server.api.app import create_app
     from server.core.config import get_settings
     from server.storage import normalize_url
 
