@@ -295,7 +295,7 @@ def read_instruments(directory: Path) -> dict[str, SurveyInstrument]:
     registered ones for an export written before the file existed."""
     import json
 
-    from server.errors import TeleopStudyError
+    from server.kernel.errors import TeleopStudyError
     from server.protocols.instruments import instruments_from_document
 
     path = directory / "instruments.json"

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from server.errors import TeleopStudyError
+from server.kernel.errors import TeleopStudyError
 
 
 class AnalysisError(TeleopStudyError, ValueError):

@@ -8,7 +8,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from analysis.errors import AnalysisError
 from analysis.stat_settings import StatSettings
-from server.errors import validation_problems
+from server.kernel.errors import validation_problems
 
 AdjustMethod = Literal["holm", "bonferroni", "sidak", "holm-sidak", "simes-hochberg", "hommel", "fdr_bh", "fdr_by", "none"]
 #: The p-value adjustments ``statsmodels.stats.multitest.multipletests`` offers, plus "none".

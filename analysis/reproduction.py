@@ -20,7 +20,7 @@ import pandas as pd
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from analysis.errors import AnalysisError
-from server.errors import validation_problems
+from server.kernel.errors import validation_problems
 
 FINDINGS_FILE = Path(__file__).with_name("thesis_findings.yaml")
 #: Drift above this (max ‖f(x, 0)‖ over the stored states, rad/s) counts as moving at zero input.

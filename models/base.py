@@ -30,8 +30,8 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from server.errors import ConfigError
-from server.registry import Registry
+from server.kernel.errors import ConfigError
+from server.kernel.registry import Registry
 
 
 @dataclasses.dataclass(frozen=True)

@@ -35,7 +35,7 @@ from typing import Any
 import numpy as np
 
 from models.base import ACTION_MAPS, ActionMap, coerce_config
-from server.errors import TeleopStudyError
+from server.kernel.errors import TeleopStudyError
 
 FORMAT = "teleop-study-action-map"
 FORMAT_VERSION = 1

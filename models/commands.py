@@ -8,7 +8,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from server.errors import ConfigError
+from server.kernel.errors import ConfigError
 
 TRAIN_EPILOG = """\
 Hyper-parameters default to the thesis's for each map (see the map's config class, e.g.

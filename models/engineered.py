@@ -8,7 +8,7 @@ from typing import Literal
 import numpy as np
 
 from models.base import ActionMap, ActionMapConfig, register_action_map
-from server.errors import ConfigError
+from server.kernel.errors import ConfigError
 from server.sim.ik import DifferentialIK
 from server.sim.kinematics import robot_info
 

@@ -39,7 +39,7 @@ import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from server.core.config import SHIPPED_CHECKPOINT_DIR
-from server.errors import ConfigError, validation_problems
+from server.kernel.errors import ConfigError, validation_problems
 
 RECIPES_FILE = SHIPPED_CHECKPOINT_DIR / "recipes.yaml"
 MANIFEST_FILE = "manifest.json"

@@ -36,7 +36,7 @@ import numpy as np
 from models.base import ACTION_MAPS, ActionMap, ActionMapConfig, coerce_config
 from models.learned import nets
 from models.learned._base import LearnedActionMap, Normalisation
-from server.errors import ConfigError, DemonstrationError, TeleopStudyError
+from server.kernel.errors import ConfigError, DemonstrationError, TeleopStudyError
 from server.sim.demos import DemoSet
 
 #: The thesis keeps the best of ten seeds (§4.1.1).

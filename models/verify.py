@@ -45,7 +45,7 @@ from typing import Any
 import numpy as np
 
 from models.base import ActionMap
-from server.errors import DemonstrationError
+from server.kernel.errors import DemonstrationError
 from server.sim.demos import DemoSet
 
 Status = str  # "PASS" | "FAIL" | "info" | "warn"

@@ -1,7 +1,7 @@
 """The ``teleop-study`` console command.
 
 Each feature area contributes its subcommands from a module with a ``register(subparsers)``
-function; :data:`COMMAND_MODULES` lists them. A :class:`~server.errors.TeleopStudyError` becomes a
+function; :data:`COMMAND_MODULES` lists them. A :class:`~server.kernel.errors.TeleopStudyError` becomes a
 one-line ``error: ...`` on stderr and exit status 2; anything else is a bug and keeps its traceback.
 """
 
@@ -12,7 +12,7 @@ import importlib
 import sys
 
 from server import __version__
-from server.errors import TeleopStudyError
+from server.kernel.errors import TeleopStudyError
 
 COMMAND_MODULES = (
     "server.commands.sim",

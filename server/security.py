@@ -17,7 +17,7 @@ import hashlib
 import hmac
 import secrets
 
-from server.errors import TeleopStudyError
+from server.kernel.errors import TeleopStudyError
 
 SCRYPT_LOG2_N = 15
 SCRYPT_R = 8

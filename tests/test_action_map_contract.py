@@ -13,7 +13,7 @@ import pytest
 
 from models import ACTION_MAPS, action_map_names, make_action_map
 from models.base import ActionMap, trained_map_names
-from server.errors import ConfigError
+from server.kernel.errors import ConfigError
 from server.sim.kinematics import robot_info
 from server.sim.robots import robot_names
 

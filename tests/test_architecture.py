@@ -226,8 +226,9 @@ def test_the_core_does_not_import_the_web_api_live_or_pilot(edges):
 
 
 def test_the_simulation_floor_imports_no_other_layer(edges):
-    # server.sim is the bottom floor: the tasks' rehearsal once reached up into server.control.
-    allowed = ("server.sim", "server", "server.errors", "server.registry")
+    # server.sim is the bottom floor (above the kernel): the tasks' rehearsal once reached up into
+    # server.control.
+    allowed = ("server", "server.kernel", "server.kernel.errors", "server.kernel.registry")
     upward = sorted(
         {
             (e.importer, e.imported, f"{e.path}:{e.line}")
@@ -262,3 +263,9 @@ def test_the_walk_finds_a_planted_cycle_and_names_it(tmp_path):
         "  pkg.a -> pkg.b  (pkg/a.py:2)",
         "  pkg.b -> pkg.a  (pkg/b.py:2)",
     ]
+
+
+def test_the_kernel_imports_nothing_of_the_project(edges):
+    outside = sorted({(e.importer, e.imported) for e in edges
+                      if e.importer.startswith("server.kernel") and not e.imported.startswith("server.kernel") and e.imported != "server"})
+    assert not outside, f"server.kernel must stand alone, but imports {outside}"

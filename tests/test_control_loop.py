@@ -12,7 +12,7 @@ from hypothesis import strategies as st
 from models import make_action_map
 from server.cli import main
 from server.control.loop import Command, ControlLoop, LoopConfig
-from server.errors import ConfigError, InvalidInputError
+from server.kernel.errors import ConfigError, InvalidInputError
 from server.sim.demos import load_demos
 from server.sim.scene import Scene
 from server.sim.tasks.base import TaskStatus

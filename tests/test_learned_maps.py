@@ -17,7 +17,7 @@ from models.learned.lipschitz import SpectralProjector, spectral_norms
 from models.learned.pca import principal_components
 from models.learned.synthetic import synthetic_demo_set
 from models.training import stack_episodes, train_action_map
-from server.errors import ConfigError
+from server.kernel.errors import ConfigError
 
 N = 7  # the Panda's joints; the synthetic demonstrations use the panda robot name
 LEARNED = trained_map_names()

@@ -24,7 +24,7 @@ from models.recipes import (
 )
 from models.verify import verify_action_map
 from server.core.config import SHIPPED_CHECKPOINT_DIR, Settings
-from server.errors import ConfigError
+from server.kernel.errors import ConfigError
 from server.protocols import ProtocolError, load_protocol
 from server.sim.demos import DemoSet, Episode
 from server.sim.kinematics import robot_info

@@ -19,7 +19,7 @@ from alembic.migration import MigrationContext
 from sqlalchemy import func, select, text
 from sqlalchemy.exc import DBAPIError
 
-from server.errors import ConfigError
+from server.kernel.errors import ConfigError
 from server.protocols import build_plan, from_snapshot
 from server.services import enrolment, runs, studies
 from server.services.errors import ConflictError, EnrolmentClosedError, StepOrderError

@@ -13,7 +13,7 @@ from models.checkpoint import read_checkpoint
 from models.learned.synthetic import save_synthetic_demos, synthetic_demo_set
 from models.training import demo_hash, split_episodes, train_action_map
 from server.cli import main
-from server.errors import DemonstrationError
+from server.kernel.errors import DemonstrationError
 from server.sim.demos import load_demos
 
 LEARNED = trained_map_names()

@@ -38,7 +38,7 @@ import numpy as np
 from models.base import ActionMap, ActionMapConfig
 from models.learned import nets
 from models.learned.fitting import FitOutcome, ProgressCallback, fit_network
-from server.errors import ConfigError, InvalidInputError
+from server.kernel.errors import ConfigError, InvalidInputError
 
 Backend = Literal["numpy", "torch"]
 BACKENDS: tuple[str, ...] = ("numpy", "torch")

@@ -20,7 +20,7 @@ from dataclasses import dataclass
 from models.base import register_action_map
 from models.learned.cae import CAEConfig, CAEMap, decode
 from models.learned.scl import encode, squared_error
-from server.errors import ConfigError
+from server.kernel.errors import ConfigError
 
 
 @dataclass(frozen=True)

@@ -36,7 +36,7 @@ from models.learned import nets
 from models.learned._base import LearnedActionMap, LearnedMapConfig, check_mlp
 from models.learned.fitting import FitOutcome
 from models.learned.pca import principal_components
-from server.errors import ConfigError
+from server.kernel.errors import ConfigError
 
 
 @dataclass(frozen=True)

@@ -200,10 +200,6 @@ def gram_schmidt(ops, w, *, eps: float = 1e-12):
     return ops.concat(columns, axis=-1)
 
 
-def count_parameters(params: Params) -> int:
-    return int(sum(int(np.prod(v.shape)) for v in params.values()))
-
-
 def to_numpy64(params: Params) -> dict[str, np.ndarray]:
     """Float64 numpy copies of ``params`` (numpy arrays or torch tensors)."""
     out = {}

@@ -26,7 +26,7 @@ from models.base import register_action_map
 from models.learned import nets
 from models.learned._base import LearnedActionMap, LearnedMapConfig
 from models.learned.fitting import FitOutcome, timed
-from server.errors import ConfigError
+from server.kernel.errors import ConfigError
 
 
 @dataclass(frozen=True)

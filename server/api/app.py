@@ -19,7 +19,7 @@ from sqlalchemy import Engine
 from server import __version__
 from server.api.limits import BodyLimit
 from server.core.config import Settings
-from server.errors import TeleopStudyError, UnknownNameError
+from server.kernel.errors import TeleopStudyError, UnknownNameError
 from server.protocols import ProtocolError, SurveyAnswerError
 from server.security import WeakPasswordError
 from server.services import accounts

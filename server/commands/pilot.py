@@ -6,7 +6,7 @@ import argparse
 import json
 from pathlib import Path
 
-from server.errors import ConfigError
+from server.kernel.errors import ConfigError
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:

@@ -66,7 +66,7 @@ def prepare(settings: Settings, *, demo: bool = True) -> Prepared:
     ``admin`` password. A broken demo protocol is reported on stderr and does not stop the server."""
     from sqlalchemy import select
 
-    from server.errors import TeleopStudyError
+    from server.kernel.errors import TeleopStudyError
     from server.protocols import load_protocol
     from server.services import accounts, enrolment, studies
     from server.storage import make_engine, make_session_factory, upgrade

@@ -9,7 +9,7 @@ import time
 
 import numpy as np
 
-from server.errors import ConfigError
+from server.kernel.errors import ConfigError
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:

@@ -12,7 +12,7 @@ import json
 import sys
 from pathlib import Path
 
-from server.errors import ConfigError
+from server.kernel.errors import ConfigError
 
 
 def _add_db(parser: argparse.ArgumentParser) -> None:

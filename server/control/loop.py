@@ -30,7 +30,7 @@ import mujoco
 import numpy as np
 
 from models.base import ActionMap
-from server.errors import ConfigError, InvalidInputError
+from server.kernel.errors import ConfigError, InvalidInputError
 from server.sim.scene import Scene
 from server.sim.servo import JOINT_LIMIT_MARGIN_RAD
 

@@ -109,7 +109,7 @@ def get_settings(**overrides: object) -> Settings:
     """
     from pydantic import ValidationError
 
-    from server.errors import ConfigError, validation_problems
+    from server.kernel.errors import ConfigError, validation_problems
 
     try:
         return Settings(**{key: value for key, value in overrides.items() if value is not None})

@@ -29,7 +29,7 @@ from typing import Annotated
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from server.control.loop import Command
-from server.errors import TeleopStudyError
+from server.kernel.errors import TeleopStudyError
 
 #: Largest accepted input message, in bytes of UTF-8 JSON. A real message is about 120 bytes.
 MAX_MESSAGE_BYTES = 512

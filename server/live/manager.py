@@ -15,7 +15,7 @@ from concurrent.futures import ThreadPoolExecutor
 
 from typing import Literal
 
-from server.errors import ConfigError, TeleopStudyError
+from server.kernel.errors import ConfigError, TeleopStudyError
 from server.live.contract import SessionHandle
 from server.live.session import LiveSession
 from server.live.worker import SessionProcess

@@ -14,7 +14,7 @@ from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
 
-from server.errors import TeleopStudyError
+from server.kernel.errors import TeleopStudyError
 
 if TYPE_CHECKING:
     from server.control.loop import ControlLoop

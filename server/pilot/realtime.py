@@ -45,7 +45,7 @@ import numpy as np
 
 from models.base import ActionMap
 from server.control.loop import LoopConfig
-from server.errors import ConfigError, TeleopStudyError
+from server.kernel.errors import ConfigError, TeleopStudyError
 from server.live.measure import load_average, percentiles
 from server.pilot.participant import ParticipantSkill, SimulatedParticipant
 from server.pilot.surveys import TrialSummary, answer_survey_step

@@ -26,7 +26,7 @@ import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
-from server.errors import ConfigError
+from server.kernel.errors import ConfigError
 
 
 @dataclass

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from server.errors import UnknownNameError
+from server.kernel.errors import UnknownNameError
 from server.protocols.schema import Protocol
 
 

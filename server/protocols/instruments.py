@@ -40,8 +40,8 @@ from collections.abc import Iterable
 from dataclasses import dataclass
 from typing import Any, Literal
 
-from server.errors import TeleopStudyError
-from server.registry import Registry
+from server.kernel.errors import TeleopStudyError
+from server.kernel.registry import Registry
 
 
 class SurveyAnswerError(TeleopStudyError, ValueError):

@@ -124,7 +124,7 @@ class ParticipantPlan(PlanModel):
         for step in self.steps:
             if step.key == key:
                 return step
-        from server.errors import UnknownNameError
+        from server.kernel.errors import UnknownNameError
 
         raise UnknownNameError("step", key, [s.key for s in self.steps])
 

@@ -41,7 +41,7 @@ from pydantic import (
 )
 
 from analysis.design import AnalysisPlan, survey_metric_problems
-from server.errors import TeleopStudyError
+from server.kernel.errors import TeleopStudyError
 from server.protocols.instruments import INSTRUMENTS, InstrumentName
 
 SCHEMA_VERSION = 1
@@ -643,7 +643,7 @@ class Protocol(StrictModel):
         for design in self.designs():
             if design.name == cohort:
                 return design
-        from server.errors import UnknownNameError
+        from server.kernel.errors import UnknownNameError
 
         raise UnknownNameError("cohort", cohort, [d.name for d in self.designs()])
 

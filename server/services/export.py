@@ -40,7 +40,7 @@ import pyarrow.parquet as pq
 from sqlalchemy import select
 from sqlalchemy.orm import Session
 
-from server.errors import TeleopStudyError
+from server.kernel.errors import TeleopStudyError
 from server.protocols.instruments import get_instrument, instruments_document
 from server.services import audit
 from server.services._tx import committing

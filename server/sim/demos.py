@@ -32,7 +32,7 @@ from pathlib import Path
 
 import numpy as np
 
-from server.errors import DemonstrationError
+from server.kernel.errors import DemonstrationError
 
 FORMAT = "teleop-study-demos"
 VERSION = 1

@@ -21,7 +21,7 @@ from sqlalchemy.engine import URL, make_url
 from sqlalchemy.exc import ArgumentError
 from sqlalchemy.orm import Session, sessionmaker
 
-from server.errors import ConfigError
+from server.kernel.errors import ConfigError
 
 DEFAULT_BUSY_TIMEOUT_MS = 10_000
 #: Connection execution option: "DEFERRED" makes an SQLite transaction a reader (see begin_read_snapshot).

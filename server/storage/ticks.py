@@ -13,7 +13,7 @@ from collections.abc import Mapping
 
 import numpy as np
 
-from server.errors import TeleopStudyError
+from server.kernel.errors import TeleopStudyError
 
 ENCODING = "npz"
 #: A batch larger than this is refused (the loop flushes every few hundred ticks).

@@ -22,7 +22,7 @@ from collections.abc import Awaitable, Callable
 from starlette.concurrency import run_in_threadpool
 from starlette.websockets import WebSocket, WebSocketDisconnect
 
-from server.errors import TeleopStudyError
+from server.kernel.errors import TeleopStudyError
 from server.live.contract import SessionHandle
 from server.live.input import InputRejected, RateLimiter, parse_input
 

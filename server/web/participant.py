@@ -31,7 +31,7 @@ from fastapi.responses import RedirectResponse, Response
 from starlette.concurrency import run_in_threadpool
 from starlette.websockets import WebSocketState
 
-from server.errors import TeleopStudyError
+from server.kernel.errors import TeleopStudyError
 from server.live.manager import SessionLimitError
 from server.live.proxy import relay_viewer
 from server.live.snapshot import SessionSnapshot

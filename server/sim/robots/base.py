@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 import mujoco
 import numpy as np
 
-from server.registry import Registry
+from server.kernel.registry import Registry
 
 # Collision bit masks, see the module docstring.
 ARM_CONTYPE, ARM_CONAFFINITY = 2, 1

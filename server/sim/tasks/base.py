@@ -22,7 +22,7 @@ from typing import ClassVar
 import mujoco
 import numpy as np
 
-from server.registry import Registry
+from server.kernel.registry import Registry
 from server.sim.robots import RobotInfo
 
 TABLE_X = (-0.35, 0.95)  # [m] table extent along x

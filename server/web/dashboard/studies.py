@@ -9,7 +9,7 @@ from fastapi import APIRouter, Request
 from fastapi.responses import JSONResponse, Response
 from starlette.concurrency import run_in_threadpool
 
-from server.errors import TeleopStudyError
+from server.kernel.errors import TeleopStudyError
 from server.services import enrolment, runs, studies
 from server.services.errors import ConflictError
 from server.storage.models import Participant, Study

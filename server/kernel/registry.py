@@ -5,7 +5,7 @@ from __future__ import annotations
 from collections.abc import Callable, Iterator
 from typing import Generic, TypeVar
 
-from server.errors import DuplicateNameError, UnknownNameError
+from server.kernel.errors import DuplicateNameError, UnknownNameError
 
 T = TypeVar("T")
 
