@@ -10,7 +10,7 @@ from __future__ import annotations
 from alembic import context
 
 from server.storage.engine import make_engine
-from server.storage.models import Base
+from server.storage.tables import Base
 
 config = context.config
 target_metadata = Base.metadata

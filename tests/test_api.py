@@ -22,7 +22,7 @@ from server.api.app import create_app
 from server.core.config import Settings
 from server.services import accounts, enrolment
 from server.storage import make_engine, make_session_factory, upgrade
-from server.storage.models import AuditEntry, StepCompletion, SurveyResponse, SurveySubmission
+from server.storage.tables import AuditEntry, StepCompletion, SurveyResponse, SurveySubmission
 
 ROOT = Path(__file__).resolve().parents[1]
 DEMO_YAML = (ROOT / "study_protocols" / "demo.yaml").read_text()
@@ -388,7 +388,7 @@ def test_openapi_has_typed_schemas(api):
     schema = api.get("/openapi.json").json()
     components = schema["components"]["schemas"]
     for name in ("StudyCreate", "StudyPublic", "StudyUpdate", "EnrolmentCreate", "EnrolmentPublic", "ParticipantPublic",
-                 "ParticipantView", "SurveySubmit", "TokenPublic", "UserCreate"):
+                 "ParticipantProgress", "SurveySubmit", "TokenPublic", "UserCreate"):
         assert name in components
     assert components["StudyCreate"]["additionalProperties"] is False
 

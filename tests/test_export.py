@@ -16,7 +16,7 @@ from sqlalchemy import select
 
 from server.services import enrolment, runs
 from server.services.export import SURVEY_COLUMNS, TRIAL_COLUMNS, export_study
-from server.storage.models import AuditEntry
+from server.storage.tables import AuditEntry
 
 ROOT = Path(__file__).resolve().parents[1]
 

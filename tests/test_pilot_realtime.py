@@ -16,11 +16,11 @@ from server.cli import main
 from server.control.loop import ControlLoop
 from server.live.input import encode_input
 from server.live.trial import TrialSpec
-from server.pilot.participant import LoopWorld
+from server.pilot.simulated import LoopWorld
 from server.pilot.realtime import PRESS_CONFIRM_S, RemoteWorld, run_realtime_pilot
 from server.services import enrolment, studies
 from server.sim.scene import Scene
-from server.storage.models import Participant, SurveySubmission, Trial
+from server.storage.tables import Participant, SurveySubmission, Trial
 from tests.e2e.support import ServerThread, build_app, free_port, make_settings
 
 PROTOCOL = """
@@ -91,7 +91,7 @@ def test_simulated_participants_run_a_protocol_over_the_browser_path(served, tmp
         assert record.subgoals_reached >= 1 and record.mode_presses >= 1
     # The analyst sees each trial's timing in the export, beside the participant being simulated.
     from server.services.export import export_study
-    from server.storage.models import Study
+    from server.storage.tables import Study
 
     with server.app.state.session_factory() as db:
         export_study(db, db.get(Study, report.study_id), tmp_path / "export", actor="test")

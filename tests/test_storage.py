@@ -25,7 +25,7 @@ from server.services import enrolment, runs, studies
 from server.services.errors import ConflictError, EnrolmentClosedError, StepOrderError
 from server.services.runs import EventRecord
 from server.storage import make_engine, make_session_factory, normalize_url, upgrade
-from server.storage.models import (
+from server.storage.tables import (
     AuditEntry,
     Base,
     Event,

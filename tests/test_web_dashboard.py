@@ -17,7 +17,7 @@ from starlette.websockets import WebSocketDisconnect
 from server.live.input import encode_input
 from server.services import accounts
 from server.sim.demos import load_demos
-from server.storage.models import Trial
+from server.storage.tables import Trial
 from tests.test_web_participant import ORIGIN, PROTOCOL, pass_intro, participant_row, status_until
 from tests.e2e.support import build_app, create_study, make_settings
 
@@ -152,7 +152,7 @@ def test_demonstrations_recorded_in_the_browser_feed_training(dash):
 
 def test_simulated_participants_are_marked_in_the_live_views(dash):
     from server.services import enrolment
-    from server.storage.models import Participant, Study
+    from server.storage.tables import Participant, Study
 
     client, app, people = dash
     with app.state.session_factory() as db:

@@ -16,7 +16,7 @@ from starlette.websockets import WebSocketDisconnect
 from server.live.input import encode_input
 from server.protocols import get_instrument
 from server.services import runs
-from server.storage.models import Event, Participant, StepCompletion, SurveyResponse, TickBatch, Trial
+from server.storage.tables import Event, Participant, StepCompletion, SurveyResponse, TickBatch, Trial
 from tests.e2e.support import build_app, create_study, make_settings
 
 PROTOCOL = Path(__file__).parent / "e2e" / "protocol_e2e.yaml"

@@ -27,7 +27,7 @@ from server.security import same_origin
 from server.services import accounts
 from server.services.enrolment import participant_by_token
 from server.services.errors import AuthenticationError
-from server.storage.models import Participant, User
+from server.storage.tables import Participant, User
 
 
 def get_settings(request: Request) -> Settings:

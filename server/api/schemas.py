@@ -183,7 +183,7 @@ class BlockPublic(Public):
     labels: list[str]
 
 
-class ParticipantView(Public):
+class ParticipantProgress(Public):
     study_title: str
     status: Literal["enrolled", "active", "completed", "withdrawn"]
     consent: str

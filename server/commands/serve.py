@@ -70,7 +70,7 @@ def prepare(settings: Settings, *, demo: bool = True) -> Prepared:
     from server.protocols import load_protocol
     from server.services import accounts, enrolment, studies
     from server.storage import make_engine, make_session_factory, upgrade
-    from server.storage.models import Study
+    from server.storage.tables import Study
 
     url = settings.resolved_database_url
     revision = upgrade(url)

@@ -276,7 +276,7 @@ def cmd_study_show(args: argparse.Namespace) -> int:
 
     from server.protocols import cohort_sequence_count
     from server.services import studies
-    from server.storage.models import Participant
+    from server.storage.tables import Participant
 
     with _Database(_settings(args).resolved_database_url) as db:
         study = studies.get_study(db, args.study)

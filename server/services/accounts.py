@@ -30,7 +30,7 @@ from server.security import (
 from server.services import audit
 from server.services._tx import committing
 from server.services.errors import AuthenticationError, ConflictError, NotFoundError, TooManyAttemptsError
-from server.storage.models import AuthToken, User, utcnow
+from server.storage.tables import AuthToken, User, utcnow
 
 Role = Literal["admin", "experimenter", "analyst"]
 USERNAME_PATTERN = re.compile(r"^[A-Za-z0-9_.@-]{3,64}$")

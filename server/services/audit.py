@@ -12,7 +12,7 @@ from typing import Any
 from sqlalchemy import select
 from sqlalchemy.orm import Session
 
-from server.storage.models import AuditEntry
+from server.storage.tables import AuditEntry
 
 
 def cli_actor() -> str:

@@ -24,7 +24,7 @@ from server.services import audit
 from server.services._tx import committing
 from server.services.errors import ConflictError, EnrolmentClosedError, NotFoundError
 from server.services.studies import latest_version, lock_study, version_protocol
-from server.storage.models import Block, Participant, ParticipantIdentity, Study, utcnow
+from server.storage.tables import Block, Participant, ParticipantIdentity, Study, utcnow
 
 MAX_ENROL_AT_ONCE = 1000
 

@@ -45,7 +45,7 @@ from server.protocols.instruments import get_instrument, instruments_document
 from server.services import audit
 from server.services._tx import committing
 from server.services.studies import blinding_key, version_protocol
-from server.storage.models import (
+from server.storage.tables import (
     Block,
     Event,
     Participant,

@@ -27,7 +27,7 @@ from server.protocols import ParticipantPlan, Protocol, Step, from_snapshot, res
 from server.protocols.plan import BlockPlan
 from server.services import runs
 from server.services.enrolment import participant_by_token, plan_of
-from server.storage.models import Participant
+from server.storage.tables import Participant
 
 #: Ticks per stored batch (the storage accepts up to 10 000).
 TICK_BATCH = 2000

@@ -28,7 +28,7 @@ from server.protocols import ParticipantPlan, Step, get_instrument
 from server.services._tx import committing
 from server.services.enrolment import plan_of
 from server.services.errors import ConflictError, NotFoundError, StepOrderError
-from server.storage.models import (
+from server.storage.tables import (
     END_REASONS,
     EVENT_KINDS,
     Block,

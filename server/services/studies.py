@@ -14,7 +14,7 @@ from server.protocols import Protocol, from_snapshot, snapshot
 from server.services import audit
 from server.services._tx import committing
 from server.services.errors import ConflictError, NotFoundError
-from server.storage.models import MAX_ROW_ID, Participant, ProtocolVersion, Study
+from server.storage.tables import MAX_ROW_ID, Participant, ProtocolVersion, Study
 
 EnrolmentState = Literal["open", "paused", "closed"]
 

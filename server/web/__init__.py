@@ -25,9 +25,9 @@ from starlette.concurrency import run_in_threadpool
 
 def include_web(app: FastAPI) -> None:
     """Add the participant and dashboard routers to ``app``."""
-    from server.web import dashboard, participant
+    from server.web import dashboard, participant_pages
 
-    app.include_router(participant.router)
+    app.include_router(participant_pages.router)
     app.include_router(dashboard.router)
 
 

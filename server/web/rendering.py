@@ -19,7 +19,7 @@ from markupsafe import Markup, escape
 
 from server.live.proxy import viewer_html
 from server.security import same_origin
-from server.storage.models import MAX_ROW_ID
+from server.storage.tables import MAX_ROW_ID
 
 STATIC_FILES = {
     "style.css": "text/css; charset=utf-8",

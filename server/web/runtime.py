@@ -24,7 +24,7 @@ from server.live.manager import SessionManager
 from server.live.recording import DemoRecorder
 from server.live.trial import TrialResult
 from server.services import participation, runs
-from server.storage.models import Participant
+from server.storage.tables import Participant
 
 log = logging.getLogger(__name__)
 

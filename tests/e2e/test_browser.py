@@ -247,7 +247,7 @@ def test_the_surveys_with_sliders_pairs_and_radio_scales(site, page, shots):
 
     from sqlalchemy import select
 
-    from server.storage.models import SurveyResponse, SurveySubmission
+    from server.storage.tables import SurveyResponse, SurveySubmission
 
     with app.state.session_factory() as db:
         rows = db.execute(select(SurveySubmission.instrument, SurveyResponse.item, SurveyResponse.score)
@@ -275,7 +275,7 @@ def test_reloading_resumes_at_the_first_unfinished_step(site, page, shots):
 
     from sqlalchemy import select
 
-    from server.storage.models import Trial
+    from server.storage.tables import Trial
 
     def attempts():
         with app.state.session_factory() as db:

@@ -12,7 +12,7 @@ from sqlalchemy.orm import Session
 from server.api.deps import ParticipantDep, SessionDep
 from server.api.schemas import (
     BlockPublic,
-    ParticipantView,
+    ParticipantProgress,
     StepComplete,
     StepPublic,
     StepReceipt,
@@ -26,18 +26,18 @@ from server.protocols.instruments import pair_item_name
 from server.services import runs, studies
 from server.services.enrolment import plan_of
 from server.services.errors import NotFoundError
-from server.storage.models import Participant, ProtocolVersion
+from server.storage.tables import Participant, ProtocolVersion
 
 router = APIRouter(prefix="/api/participant/{token}", tags=["participant"])
 
 
-def _view(db: Session, participant: Participant) -> ParticipantView:
+def _view(db: Session, participant: Participant) -> ParticipantProgress:
     plan = plan_of(participant)
     state = runs.progress(db, participant)
     done = set(state.done)
     version = db.get(ProtocolVersion, participant.protocol_version_id)
     protocol = studies.version_protocol(version)
-    return ParticipantView(
+    return ParticipantProgress(
         study_title=protocol.title,
         status=participant.status,
         consent=protocol.consent,
@@ -61,8 +61,8 @@ def _view(db: Session, participant: Participant) -> ParticipantView:
     )
 
 
-@router.get("", response_model=ParticipantView)
-def get_view(participant: ParticipantDep, db: SessionDep) -> ParticipantView:
+@router.get("", response_model=ParticipantProgress)
+def get_view(participant: ParticipantDep, db: SessionDep) -> ParticipantProgress:
     """The participant's steps, texts and progress (the web pages render this)."""
     runs.touch(db, participant)
     return _view(db, participant)

@@ -32,7 +32,7 @@ from server.core.config import Settings
 from server.protocols import CohortCount, cohort_sequence_count, parse_protocol
 from server.services import audit, enrolment, runs, studies
 from server.services.export import export_study
-from server.storage.models import Participant, Study
+from server.storage.tables import Participant, Study
 
 router = APIRouter(prefix="/api/studies", tags=["studies"])
 

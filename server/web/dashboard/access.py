@@ -7,7 +7,7 @@ from fastapi.responses import JSONResponse, RedirectResponse, Response
 from starlette.requests import HTTPConnection
 
 from server.api.deps import cookie_user
-from server.storage.models import User
+from server.storage.tables import User
 from server.web.rendering import origin_allowed, read_form, render
 from server.web.runtime import WebRuntime
 

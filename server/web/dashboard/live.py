@@ -11,7 +11,7 @@ from starlette.concurrency import run_in_threadpool
 from server.live.contract import SessionHandle
 from server.live.proxy import relay_viewer
 from server.live.trial import LiveSessionError
-from server.storage.models import Participant
+from server.storage.tables import Participant
 from server.web.dashboard.access import (
     CONTROL_ROLES,
     TITLE,

@@ -12,7 +12,7 @@ from starlette.concurrency import run_in_threadpool
 from server.kernel.errors import TeleopStudyError
 from server.services import enrolment, runs, studies
 from server.services.errors import ConflictError
-from server.storage.models import Participant, Study
+from server.storage.tables import Participant, Study
 from server.web.dashboard.access import (
     CONTROL_ROLES,
     TITLE,

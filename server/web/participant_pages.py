@@ -40,7 +40,7 @@ from server.services import participation as flow  # the participant-flow use ca
 from server.services import runs
 from server.services.errors import ConflictError, NotFoundError
 from server.sim.tasks import get_task
-from server.storage.models import Participant
+from server.storage.tables import Participant
 from server.web.input_pump import pump_input
 from server.web.rendering import origin_allowed, read_form, render, static_response, viewer_response
 from server.web.runtime import ParticipantBinding, WebRuntime
