@@ -233,6 +233,15 @@ def write_report(runs, path: str | Path, *, command: str) -> Path:
         lines.append(f"| {run.protocol} | {run.participants} ({run.planned_participants or 'not planned'}) | {run.trials} | "
                      f"{run.simulated_s / 60:.0f} min | {run.pilot_wall_s / 60:.1f} min |")
     lines.append("")
+    fewer = [r for r in runs if r.planned_participants and r.participants < r.planned_participants]
+    if fewer:
+        lines += [
+            "Fewer simulated participants than the thesis had in "
+            + ", ".join(f"{r.protocol} ({r.participants} of {r.planned_participants})" for r in fewer)
+            + ": the tests there have far less power than the thesis's, so a non-significant result says little and the "
+            "direction of the means is the main evidence. Rerun with the default N (`--participants` omitted) for the thesis's power.",
+            "",
+        ]
     for run in runs:
         lines += [f"## {run.protocol}", "",
                   f"{run.participants} simulated participants (the protocol plans {run.planned_participants or 'no N'}), seed {run.seed}; "

@@ -82,3 +82,16 @@ def test_reproduce_runs_pilot_export_analysis_and_reuses_a_finished_pilot(tmp_pa
     report = write_report([again], tmp_path / "REPRODUCTION.md", command="teleop-study reproduce demo.yaml")
     text = report.read_text()
     assert "| demo | 1 (not planned) |" in text and "`teleop-study reproduce demo.yaml`" in text
+
+
+def test_the_report_says_when_fewer_participants_than_the_thesis_were_simulated(tmp_path):
+    from server.pilot.reproduce import ReproductionRun
+
+    run = ReproductionRun(protocol="dpc_controllability", protocol_file="p.yaml", protocol_sha256="0", participants=5,
+                          planned_participants=52, seed=0, pilot_wall_s=60.0, simulated_s=600.0, trials=62, out="o",
+                          findings=[{"section": "§4.2.3", "source": "Fig. 4.12", "claim": "DPC above PCA", "thesis": "p <= 0.001",
+                                     "agree": False, "checks": [{"kind": "above", "expected": "mean dpc > pca", "simulated": "dpc 0.5 vs pca 0.667"}]}])
+    text = write_report([run], tmp_path / "R.md", command="teleop-study reproduce").read_text()
+    assert "dpc_controllability (5 of 52)" in text
+    assert "**0 of 1 findings agree, 1 disagree, 0 could not be judged.**" in text
+    assert "| §4.2.3 | Fig. 4.12 | DPC above PCA | p <= 0.001 (checked: mean dpc > pca) | dpc 0.5 vs pca 0.667 | **disagrees** |" in text
