@@ -44,12 +44,15 @@ class ExpertConfig:
 
 def rotation_error(current: np.ndarray, target: np.ndarray) -> np.ndarray:
     """World-frame rotation vector (3,) that turns ``current`` (3, 3) towards ``target`` (3, 3)."""
-    # Small-angle form of log(target currentᵀ): 0.5 Σ_i current[:, i] × target[:, i].
-    return 0.5 * (
-        np.cross(current[:, 0], target[:, 0])
-        + np.cross(current[:, 1], target[:, 1])
-        + np.cross(current[:, 2], target[:, 2])
-    )
+    # Small-angle form of log(target currentᵀ): 0.5 Σ_i current[:, i] × target[:, i]. The cross
+    # products are written out (the same products and differences np.cross forms, summed over i in
+    # the same order): np.cross on 3-vectors costs ~30 µs of axis handling a call, and this runs
+    # for every candidate action of the simulated participant, where it was half the trial's time.
+    a, b = current, target
+    x = a[1] * b[2] - a[2] * b[1]
+    y = a[2] * b[0] - a[0] * b[2]
+    z = a[0] * b[1] - a[1] * b[0]
+    return 0.5 * np.array([x[0] + x[1] + x[2], y[0] + y[1] + y[2], z[0] + z[1] + z[2]])
 
 
 def rotation_angle(start: np.ndarray, end: np.ndarray) -> float:
