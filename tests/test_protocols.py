@@ -353,6 +353,7 @@ def test_cli_validate_accepts_and_refuses(tmp_path):
     ok = run_cli("protocol", "validate", str(PROTOCOL_DIR / "demo.yaml"))
     assert ok.returncode == 0, ok.stderr
     assert "is a valid protocol 'demo'" in ok.stdout and "6 counterbalancing sequences" in ok.stdout
+    assert "analysis: 1 comparison(s): learned_vs_engineered" in ok.stdout
     data = yaml.safe_load((PROTOCOL_DIR / "demo.yaml").read_text())
     data["blocks"][0]["test"]["time_limit_s"] = -1
     data["blocks"][0]["conditions"][1]["map"] = "no_such_map_xyz"

@@ -219,8 +219,9 @@ def cmd_protocol_validate(args: argparse.Namespace) -> int:
         }
         for d in protocol.designs()
     ]
+    comparisons = [c.name for c in protocol.analysis.comparisons] if protocol.analysis is not None else []
     summary = {"file": args.file, "valid": True, "name": protocol.name, "cohorts": cohorts,
-               "checkpoints_checked": checkpoint_dir is not None}
+               "comparisons": comparisons, "checkpoints_checked": checkpoint_dir is not None}
     if args.json:
         _print_json(summary)
     else:
@@ -229,6 +230,8 @@ def cmd_protocol_validate(args: argparse.Namespace) -> int:
             site = f" at site {c['site']}" if c["site"] else ""
             print(f"  cohort {c['name']}{site}: blocks {', '.join(c['blocks'])}; "
                   f"{c['conditions']} conditions; {c['sequences']} counterbalancing sequences")
+        if comparisons:
+            print(f"  analysis: {len(comparisons)} comparison(s): {', '.join(comparisons)}")
         if checkpoint_dir is None:
             print("  (checkpoint files not checked; add --check-files)")
     return 0
