@@ -11,7 +11,7 @@ schedule (epochs, learning rate, batch size, seeds tried) and how it is checked.
 3. runs ``verify`` on the training run's held-out episodes and stores the states it checked in
    ``states/<demos>.npz``, so a test can repeat the same checks on the shipped file without the
    demonstrations;
-4. screens it with simulated participants against ``cartesian_ms`` (:func:`server.pilot.screen.screen_map`);
+4. screens it with simulated participants against ``cartesian_ms`` (:func:`server.control.screen.screen_map`);
 5. writes ``manifest.json`` (for code) and ``README.md`` (a table for people) beside the files.
 
 Everything is seeded and training runs on one thread per job, so a rebuild gives the same weights
@@ -311,7 +311,7 @@ def _verified_states(demos, held_out: list[int] | None, max_states: int) -> np.n
 
 def _screen_one(file: str | None, task: str, robot: str, checks: CheckRecipe, out: Path) -> dict[str, Any]:
     from models import load_action_map, make_action_map
-    from server.pilot.screen import screen_map
+    from server.control.screen import screen_map
 
     action_map = make_action_map(checks.baseline, robot) if file is None else load_action_map(out / file)
     report = screen_map(

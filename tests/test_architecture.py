@@ -39,15 +39,10 @@ UPPER = ("server.web", "server.api", "server.live", "server.pilot")
 #: cycle, so the list cannot go stale.
 KNOWN_CYCLES: tuple[frozenset[str], ...] = ()
 
-#: Imports from the core upward that this change left alone, as (importer, imported module).
-#: ``models.recipes`` screens each rebuilt checkpoint with the simulated participants of
-#: ``server.pilot`` (issue 15 does not name it; the simulated participant needs a lower home first).
-KNOWN_UPWARD_IMPORTS: frozenset[tuple[str, str]] = frozenset(
-    {
-        ("models.recipes", "server.pilot"),
-        ("models.recipes", "server.pilot.screen"),
-    }
-)
+#: Imports from the core upward allowed by name, as (importer, imported module): none. (The
+#: checkpoint build's screen once reached up into ``server.pilot``; the simulated participant and
+#: the screen now live in ``server.control``, beside the scripted expert.)
+KNOWN_UPWARD_IMPORTS: frozenset[tuple[str, str]] = frozenset()
 
 
 @dataclass(frozen=True)

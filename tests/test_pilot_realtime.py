@@ -16,7 +16,7 @@ from server.cli import main
 from server.control.loop import ControlLoop
 from server.live.input import encode_input
 from server.live.trial import TrialSpec
-from server.pilot.simulated import LoopWorld
+from server.control.simulated_participant import LoopWorld
 from server.pilot.realtime import PRESS_CONFIRM_S, RemoteWorld, run_realtime_pilot
 from server.services import enrolment, studies
 from server.sim.scene import Scene

@@ -11,7 +11,7 @@ import pytest
 from models import make_action_map
 from server.cli import main
 from server.control.loop import ControlLoop, LoopConfig
-from server.pilot.simulated import ParticipantSkill, SimulatedParticipant, run_simulated_trial
+from server.control.simulated_participant import ParticipantSkill, SimulatedParticipant, run_simulated_trial
 from server.sim.scene import Scene
 from server.sim.tasks import task_names
 

@@ -88,7 +88,7 @@ def _load_map(spec: str, robot: str | None, task: str):
 
 
 def cmd_screen(args: argparse.Namespace) -> int:
-    from server.pilot.screen import screen_map
+    from server.control.screen import screen_map
     from server.sim.tasks import get_task
 
     get_task(args.task)  # unknown task -> clear error before any work

@@ -4,7 +4,7 @@ real participants: allocation, consent, practice, trials, surveys and completion
 Each participant is enrolled (and marked simulated), opens a session, and works through the next
 step of its plan until none is left, using the same service calls as the participant pages: page
 steps complete, trial steps begin, run in the control loop driven by a
-:class:`~server.pilot.simulated.SimulatedParticipant`, and store their tick batches, events and
+:class:`~server.control.simulated_participant.SimulatedParticipant`, and store their tick batches, events and
 end through :func:`server.services.participation.store_result`; survey steps are answered by
 :mod:`server.pilot.surveys`.
 """
@@ -21,7 +21,7 @@ import numpy as np
 from server.control.loop import ControlLoop, LoopConfig
 from server.live.loaded import build_action_map
 from server.live.trial import TrialResult
-from server.pilot.simulated import ParticipantSkill, run_simulated_trial
+from server.control.simulated_participant import ParticipantSkill, run_simulated_trial
 from server.pilot.surveys import TrialSummary, answer_survey_step
 from server.protocols import load_protocol
 from server.services import audit, enrolment, participation, runs, studies

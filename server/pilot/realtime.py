@@ -11,7 +11,7 @@ in the server's database, then runs all of them at once, each as a browser would
   sends :class:`~server.live.input.InputMessage` JSON at :data:`SEND_RATE_HZ`, the way the trial
   page sends the gamepad, until the trial ends and its result is saved.
 
-The participant model is the headless one (:class:`~server.pilot.simulated.SimulatedParticipant`);
+The participant model is the headless one (:class:`~server.control.simulated_participant.SimulatedParticipant`);
 what it perceives is a :class:`RemoteWorld` built from the input websocket's status messages. For a
 simulated participant (and never for a person) the server adds an ``observation`` to them: the
 arm's joint positions and the seed of the scene's episode, which stand in for the rendered scene a
@@ -47,7 +47,7 @@ from models.base import ActionMap
 from server.control.loop import LoopConfig
 from server.kernel.errors import ConfigError, TeleopStudyError
 from server.live.measure import load_average, percentiles
-from server.pilot.simulated import ParticipantSkill, SimulatedParticipant
+from server.control.simulated_participant import ParticipantSkill, SimulatedParticipant
 from server.pilot.surveys import TrialSummary, answer_survey_step
 from server.protocols import load_protocol
 from server.services import participation, runs
@@ -80,7 +80,7 @@ class RealtimePilotError(TeleopStudyError):
 
 
 class RemoteWorld:
-    """A :class:`~server.pilot.simulated.TrialWorld` seen through the input websocket's status.
+    """A :class:`~server.control.simulated_participant.TrialWorld` seen through the input websocket's status.
 
     The participant's own copy of the scene (built from the trial's task and robot) gives the plan
     of each episode, from the episode's seed that the observation carries, and its forward

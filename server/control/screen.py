@@ -10,7 +10,7 @@ import numpy as np
 from models import make_action_map
 from models.base import ActionMap
 from server.control.loop import ControlLoop
-from server.pilot.simulated import ParticipantSkill, run_simulated_trial
+from server.control.simulated_participant import ParticipantSkill, run_simulated_trial
 from server.sim.scene import Scene
 
 
