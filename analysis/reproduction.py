@@ -109,16 +109,18 @@ class _Results:
             return math.nan, 0
         return float(rows["mean"].iloc[0]), int(rows["count"].iloc[0])
 
-    def p_value(self, comparison: str, metric: str, test: str, a: str | None, b: str | None) -> float:
+    def p_value(self, comparison: str, metric: str, test: str, a: str | None, b: str | None) -> tuple[float, str]:
+        """The test's p (p_adjusted where there is one) and, when it has none, why."""
         if self.tests.empty:
-            return math.nan
+            return math.nan, "no test was run"
         rows = self.tests[(self.tests["comparison"] == comparison) & (self.tests["metric"] == metric) & (self.tests["test"] == test)]
         if a is not None and b is not None:
             rows = rows[((rows["group_a"] == a) & (rows["group_b"] == b)) | ((rows["group_a"] == b) & (rows["group_b"] == a))]
         if rows.empty:
-            return math.nan
-        p = rows["p_adjusted"].where(rows["p_adjusted"].notna(), rows["p_value"]).astype(float)
-        return float(p.iloc[0])
+            return math.nan, f"no {test} row for {metric}"
+        p = float(rows["p_adjusted"].where(rows["p_adjusted"].notna(), rows["p_value"]).astype(float).iloc[0])
+        note = rows["note"].iloc[0] if "note" in rows.columns else ""
+        return p, ("" if math.isfinite(p) else (str(note).split(";")[0] if isinstance(note, str) and note else "no p-value"))
 
 
 def max_drift(checkpoint: str, checkpoint_dir: Path | None = None) -> float:
@@ -168,18 +170,18 @@ def _evaluate_check(check: Check, finding: Finding, results: _Results) -> dict:
         holds = {"at_least": mean_a >= mean_b, "at_most": mean_a <= mean_b, "above": mean_a > mean_b, "below": mean_a < mean_b}[check.kind]
         expected = f"mean {check.a} {relation} {check.b}"
         if check.test is not None:
-            p = results.p_value(comparison, metric, check.test, check.a, check.b)
-            simulated += f", {check.test} {_p(p)}"
+            p, why = results.p_value(comparison, metric, check.test, check.a, check.b)
+            simulated += f", {check.test} {_p(p)}" + (f" ({why})" if why else "")
             expected += f", {check.test} p < {check.p_max:g}"
             if not math.isfinite(p):
                 return out | {"expected": expected, "simulated": simulated}
             holds = holds and p < check.p_max
         return out | {"expected": expected, "simulated": simulated, "agree": bool(holds)}
     pair = f" {check.a} vs {check.b}" if check.a and check.b else ""
-    p = results.p_value(comparison, metric, check.test or "", check.a, check.b)
+    p, why = results.p_value(comparison, metric, check.test or "", check.a, check.b)
     significant = check.kind == "significant"
     expected = f"{check.test}{pair} {'p < ' if significant else 'p ≥ '}{check.p_max:g}"
-    simulated = f"{check.test}{pair} {_p(p)}"
+    simulated = f"{check.test}{pair} {_p(p)}" + (f" ({why})" if why else "")
     if not math.isfinite(p):
         return out | {"expected": expected, "simulated": simulated}
     return out | {"expected": expected, "simulated": simulated, "agree": bool((p < check.p_max) == significant)}

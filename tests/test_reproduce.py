@@ -28,6 +28,8 @@ def _analysis(tmp_path: Path) -> Path:
         {"comparison": "c", "metric": "success", "test": "mann_whitney", "group_a": "a", "group_b": "b", "p_value": 0.003, "p_adjusted": 0.003},
         {"comparison": "c", "metric": "mode_switches", "test": "mann_whitney", "group_a": "a", "group_b": "b", "p_value": 0.0004, "p_adjusted": 0.0004},
         {"comparison": "c", "metric": "success", "test": "kruskal", "group_a": "all", "group_b": "", "p_value": 0.2, "p_adjusted": 0.2},
+        {"comparison": "c", "metric": "mode_switches", "test": "kruskal", "group_a": "all", "group_b": "", "p_value": None,
+         "p_adjusted": None, "note": "all values are equal; nothing to rank"},
     ]).to_csv(out / "comparisons.csv", index=False)
     return out
 
@@ -95,3 +97,22 @@ def test_the_report_says_when_fewer_participants_than_the_thesis_were_simulated(
     assert "dpc_controllability (5 of 52)" in text
     assert "**0 of 1 findings agree, 1 disagree, 0 could not be judged.**" in text
     assert "| §4.2.3 | Fig. 4.12 | DPC above PCA | p <= 0.001 (checked: mean dpc > pca) | dpc 0.5 vs pca 0.667 | **disagrees** |" in text
+
+
+def test_participants_take_one_number_or_one_per_protocol():
+    from server.commands.reproduce import _participants
+    from server.kernel.errors import ConfigError
+
+    assert _participants(None, ["a", "b"]) == {}
+    assert _participants(["3"], ["a", "b"]) == {"a": 3, "b": 3}
+    assert _participants(["a=3", "b=5"], ["a", "b"]) == {"a": 3, "b": 5}
+    with pytest.raises(ConfigError, match="expected NAME=N with NAME one of a, b"):
+        _participants(["c=3"], ["a", "b"])
+    with pytest.raises(ConfigError, match="takes a number or NAME=N"):
+        _participants(["x"], ["a", "b"])
+
+
+def test_a_test_without_a_p_value_is_not_judged_and_says_why(tmp_path):
+    [evaluated] = evaluate_findings([_finding({"kind": "not_significant", "test": "kruskal"}, metric="mode_switches")], _analysis(tmp_path))
+    assert evaluated["agree"] is None
+    assert evaluated["checks"][0]["simulated"] == "kruskal p n/a (all values are equal)"
