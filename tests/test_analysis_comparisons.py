@@ -244,3 +244,23 @@ def test_the_plan_round_trips_through_json():
     protocol, _ = load_protocol(PROTOCOLS / "dpc_controllability.yaml")
     dumped = protocol.analysis.model_dump(mode="json", exclude_none=True)
     assert AnalysisPlan.model_validate(json.loads(json.dumps(dumped))) == protocol.analysis
+
+
+def test_analyze_plan_runs_a_protocols_comparisons_on_an_export_without_them(tmp_path, capsys):
+    from analysis.synthetic import write_synthetic_export
+    from server.cli import main
+
+    export = write_synthetic_export(tmp_path / "export", tasks=("pick_place",), conditions=("cartesian_ms", "joint_ms", "scl"),
+                                    n_participants=4, with_ticks=False)
+    assert not (export / "analysis.json").exists()
+    code = main(["analyze", str(export), "--out", str(tmp_path / "out"), "--no-figures", "--plan", str(PROTOCOLS / "demo.yaml")])
+    assert code == 0
+    tests = pd.read_csv(tmp_path / "out" / "comparisons.csv")
+    assert set(tests["comparison"]) == {"learned_vs_engineered"}
+    summary = pd.read_csv(tmp_path / "out" / "comparisons_summary.csv")
+    success = summary[summary["metric"] == "success"].set_index("group")
+    assert success.loc["engineered", "count"] == 2 * success.loc["learned", "count"]  # two conditions pooled
+    plain = tmp_path / "plain.yaml"
+    plain.write_text("name: x\n", encoding="utf-8")
+    assert main(["analyze", str(export), "--out", str(tmp_path / "out2"), "--plan", str(plain)]) == 2
+    assert f"{plain} declares no comparisons (no analysis: block)" in capsys.readouterr().err
