@@ -62,45 +62,53 @@ class _Strict(BaseModel):
 
 
 class Selection(_Strict):
-    """Which data of a task a comparison takes.
+    """Which data of a task a comparison takes."""
 
-    Attributes:
-        task: A task that a block of the protocol runs.
-        cohorts: The cohorts whose data is taken; every cohort that runs the task when omitted.
-    """
-
-    task: str
-    cohorts: list[Identifier] | None = Field(default=None, min_length=1)
+    task: str = Field(description="A task that a block of the protocol runs.")
+    cohorts: list[Identifier] | None = Field(
+        default=None, min_length=1,
+        description="The cohorts whose data is taken; every cohort that runs the task when omitted.",
+    )
 
 
 class Comparison(_Strict):
-    """One comparison a study was designed for.
+    """One comparison a study was designed for."""
 
-    Attributes:
-        name: Identifier; the outputs are named after it (``comparisons/<name>...``).
-        title: A heading for the report.
-        reference: Where it comes from (a thesis section and figure).
-        include: The tasks (and cohorts) pooled into the comparison.
-        groups: Group name -> the condition names (``Condition.name``) pooled into the group. A
-            condition belongs to one group at most.
-        metrics: Metric names: a per-trial metric (``success``, ``duration_s``, ``mode_switches``,
-            ``mode_<k>_time_s``, ``outcome.<category>``, ...), a survey metric
-            (``competence.score``, ``likert.control``, ``nasa_tlx.weighted``, ...), or every metric
-            of an instrument (``likert.*``).
-        tests: The tests to run; by default the unit's defaults (see
-            :func:`analysis.comparisons.default_tests`).
-        unit: ``trial``: every trial (and every survey answer) is an observation; ``participant``:
-            each participant's mean per group, tested paired when every participant has every group.
-    """
-
-    name: Identifier
-    title: Annotated[str, StringConstraints(min_length=1, max_length=200)]
-    reference: Annotated[str, StringConstraints(max_length=500)] = ""
-    include: list[Selection] = Field(min_length=1, max_length=50)
-    groups: dict[Identifier, list[Identifier]]
-    metrics: list[Annotated[str, StringConstraints(min_length=1, max_length=100)]] = Field(min_length=1, max_length=100)
-    tests: list[ComparisonTest] | None = Field(default=None, min_length=1)
-    unit: Unit = "trial"
+    name: Identifier = Field(
+        description="A lower-case identifier; the outputs are named after it (comparisons/<name>...)."
+    )
+    title: Annotated[str, StringConstraints(min_length=1, max_length=200)] = Field(description="A heading for the report.")
+    reference: Annotated[str, StringConstraints(max_length=500)] = Field(
+        default="", description="Where it comes from (a thesis section and figure)."
+    )
+    include: list[Selection] = Field(
+        min_length=1, max_length=50, description="The tasks (and cohorts) pooled into the comparison."
+    )
+    groups: dict[Identifier, list[Identifier]] = Field(
+        description=(
+            "Group name -> the condition names (a condition's name) pooled into the group; at least two "
+            "groups, and a condition belongs to one group at most."
+        )
+    )
+    metrics: list[Annotated[str, StringConstraints(min_length=1, max_length=100)]] = Field(
+        min_length=1, max_length=100,
+        description=(
+            "Metric names: a per-trial metric (success, duration_s in [s], mode_switches, mode_<k>_time_s "
+            "in [s], outcome.<category>, ...), a survey metric (competence.score, likert.control, "
+            "nasa_tlx.weighted, ...), or every metric of an instrument (likert.*)."
+        ),
+    )
+    tests: list[ComparisonTest] | None = Field(
+        default=None, min_length=1,
+        description="The tests to run; by default the unit's defaults (analysis.comparisons.default_tests).",
+    )
+    unit: Unit = Field(
+        default="trial",
+        description=(
+            "trial: every trial (and every survey answer) is an observation; participant: each "
+            "participant's mean per group, tested paired when every participant has every group."
+        ),
+    )
 
     @field_validator("groups")
     @classmethod
@@ -149,13 +157,11 @@ class Comparison(_Strict):
 
 
 class AnalysisPlan(_Strict):
-    """The ``analysis:`` block of a protocol.
+    """The ``analysis:`` block of a protocol."""
 
-    Attributes:
-        comparisons: The comparisons, each with a unique name.
-    """
-
-    comparisons: list[Comparison] = Field(default_factory=list, max_length=100)
+    comparisons: list[Comparison] = Field(
+        default_factory=list, max_length=100, description="The comparisons, each with a unique name."
+    )
 
     @field_validator("comparisons")
     @classmethod

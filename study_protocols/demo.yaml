@@ -1,3 +1,4 @@
+# yaml-language-server: $schema=../server/protocols/protocol.schema.json
 # A small, quick study that `make serve` / `teleop-study serve` creates on first start.
 # Two engineered maps and one learned map on the pick-and-place task, in a balanced order (the
 # Williams square of three: six sequences), after one practice trial on a held-out task. The

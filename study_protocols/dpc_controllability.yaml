@@ -1,3 +1,4 @@
+# yaml-language-server: $schema=../server/protocols/protocol.schema.json
 # Thesis §4.2, "Controllability User Studies" (Table 4.1, Fig. 4.10, Appendix B.1).
 #
 # Two sites, five between-subject cohorts; enrol with `--site kinova` or `--site franka`.

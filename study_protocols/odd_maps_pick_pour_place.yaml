@@ -1,3 +1,4 @@
+# yaml-language-server: $schema=../server/protocols/protocol.schema.json
 # Thesis §4.1.3, "Action maps trained as odd functions behave similarly (Q3)".
 #
 # - 15 participants, within-subject, on the Franka Panda.

@@ -1,3 +1,4 @@
+# yaml-language-server: $schema=../server/protocols/protocol.schema.json
 # Thesis §4.1.2, "SCL works comparably to mode-switching (Q2)".
 #
 # - 14 participants, within-subject: SCL, CAE and Cartesian mode switching (MS) with three modes

@@ -1,3 +1,4 @@
+# yaml-language-server: $schema=../server/protocols/protocol.schema.json
 # Thesis §4.1.1, "SCL perform as well or better than prior learned action maps (Q1)".
 #
 # - 13 participants, within-subject: every participant uses PCA, SCL and CAE on both tasks.

@@ -1,4 +1,4 @@
-"""Study subcommands: ``protocol validate``, ``study create|list|show|enrolment``, ``enroll``,
+"""Study subcommands: ``protocol validate|schema``, ``study create|list|show|enrolment``, ``enroll``,
 ``export``, ``db upgrade`` and ``user create``.
 
 Every command that touches a database takes ``--db URL`` (default: ``TELEOP_DATABASE_URL``, else the
@@ -28,7 +28,7 @@ def _add_db(parser: argparse.ArgumentParser) -> None:
 def register(subparsers: argparse._SubParsersAction) -> None:
     # protocol validate
     protocol = subparsers.add_parser(
-        "protocol", help="work with protocol files", description="Validate study protocol files."
+        "protocol", help="work with protocol files", description="Validate study protocol files and print their JSON Schema."
     )
     protocol_sub = protocol.add_subparsers(dest="protocol_command", metavar="ACTION", required=True)
     p = protocol_sub.add_parser(
@@ -45,6 +45,17 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--checkpoint-dir", default=None, help="where relative checkpoints live (default: the checkpoints shipped in the package, or TELEOP_CHECKPOINT_DIR)")
     p.add_argument("--json", action="store_true", help="print a JSON summary")
     p.set_defaults(func=cmd_protocol_validate)
+    p = protocol_sub.add_parser(
+        "schema",
+        help="print the JSON Schema of the protocol format",
+        description=(
+            "Print the JSON Schema of the protocol format, generated from the pydantic models, for "
+            "editors with YAML-schema support. The same file ships in the package "
+            "(server/protocols/protocol.schema.json); --out rewrites it."
+        ),
+    )
+    p.add_argument("--out", metavar="FILE", default=None, help="write the schema to FILE instead of printing it")
+    p.set_defaults(func=cmd_protocol_schema)
 
     # study create / list / show / enrolment
     study = subparsers.add_parser("study", help="create and manage studies", description="Create and manage studies.")
@@ -234,6 +245,21 @@ def cmd_protocol_validate(args: argparse.Namespace) -> int:
             print(f"  analysis: {len(comparisons)} comparison(s): {', '.join(comparisons)}")
         if checkpoint_dir is None:
             print("  (checkpoint files not checked; add --check-files)")
+    return 0
+
+
+def cmd_protocol_schema(args: argparse.Namespace) -> int:
+    from server.protocols.json_schema import schema_text
+
+    text = schema_text()
+    if args.out is None:
+        sys.stdout.write(text)
+        return 0
+    try:
+        Path(args.out).write_text(text, encoding="utf-8")
+    except OSError as exc:
+        raise ConfigError(f"cannot write the schema to {args.out!r}: {exc.strerror or exc}") from None
+    print(f"wrote the protocol schema to {args.out}")
     return 0
 
 

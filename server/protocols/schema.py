@@ -4,7 +4,9 @@ A protocol describes one study: the consent and instruction texts, an optional p
 map and task, the blocks (one task each, with its conditions, trial counts, time limits and surveys),
 how task and condition orders are counterbalanced, and optionally between-subject cohorts that each
 bring their own practice and blocks. ``study_protocols/*.yaml`` are examples; the format is described
-field by field on the models below (their ``Attributes`` sections).
+field by field on the models below (each field's ``description``, with its unit). The same
+descriptions make the JSON Schema that editors check protocol files against
+(:mod:`server.protocols.json_schema`, ``teleop-study protocol schema``).
 
 Validation happens at two levels:
 
@@ -145,14 +147,22 @@ class Counterbalance(StrictModel):
     switching first) and the rest follow ``then``. Written either as the scheme's name or as a mapping.
     """
 
-    scheme: Literal["fixed", "williams", "random_permutations", "fixed_first"] = "fixed"
-    first: int = Field(default=1, ge=1, description="fixed_first: how many leading entries stay in place")
+    scheme: Literal["fixed", "williams", "random_permutations", "fixed_first"] = Field(
+        default="fixed", description="The counterbalancing scheme (see the model's description)."
+    )
+    first: int = Field(default=1, ge=1, description="fixed_first: how many leading entries stay in place (a count).")
     then: Literal["williams", "random_permutations"] = Field(
-        default="williams", description="fixed_first: the scheme of the remaining entries"
+        default="williams", description="fixed_first: the scheme of the remaining entries."
     )
 
 
-CounterbalanceField = Annotated[Counterbalance, BeforeValidator(_scheme_shorthand)]
+CounterbalanceField = Annotated[
+    Counterbalance,
+    BeforeValidator(
+        _scheme_shorthand,
+        json_schema_input_type=Literal["fixed", "williams", "random_permutations", "fixed_first"] | Counterbalance,
+    ),
+]
 
 
 def _check_order_size(order: Counterbalance, n: int, what: str) -> None:
@@ -166,25 +176,32 @@ def _check_order_size(order: Counterbalance, n: int, what: str) -> None:
 
 
 class MapChoice(StrictModel):
-    """An action map as a condition or practice uses it.
+    """An action map as a condition or practice uses it (each field's description says what it holds)."""
 
-    Attributes:
-        map: Registered action map name (``cartesian_ms``, ``scl``, ...).
-        checkpoint: Trained weights, for learned maps: a path inside the checkpoint directory
-            (``--checkpoint-dir`` / ``TELEOP_CHECKPOINT_DIR``, default the checkpoints shipped in the
-            package, ``models/checkpoints``), relative and without ``..``, so that a protocol can
-            name no other file on the server.
-        config: Fields of the map's config dataclass (for ``cartesian_ms``: ``mode_set`` and speeds).
-            For learned maps only the fields that need no retraining (``n_modes`` of ``pca`` and
-            ``dpc``); the rest come from the checkpoint.
-        n_modes: Number of modes the participant can switch between. Passed to maps whose config has an
-            ``n_modes`` field; for other maps it is checked against the map when it can be built.
-    """
-
-    map: str
-    checkpoint: str | None = None
-    config: dict[str, Any] = Field(default_factory=dict)
-    n_modes: int | None = Field(default=None, ge=1, le=12)
+    map: str = Field(description="Registered action map name (cartesian_ms, joint_ms, scl, pca, ...).")
+    checkpoint: str | None = Field(
+        default=None,
+        description=(
+            "Trained weights, for learned maps: a file path relative to the checkpoint directory "
+            "(--checkpoint-dir / TELEOP_CHECKPOINT_DIR, default the checkpoints shipped in the package, "
+            "models/checkpoints), without '..', so that a protocol can name no other file on the server."
+        ),
+    )
+    config: dict[str, Any] = Field(
+        default_factory=dict,
+        description=(
+            "Fields of the map's config dataclass (for cartesian_ms: mode_set and speeds in [m/s] and "
+            "[rad/s]). For learned maps only the fields that need no retraining (n_modes of pca and dpc); "
+            "the rest come from the checkpoint."
+        ),
+    )
+    n_modes: int | None = Field(
+        default=None, ge=1, le=12,
+        description=(
+            "Number of modes the participant can switch between (a count). Passed to maps whose config "
+            "has an n_modes field; for other maps it is checked against the map when it can be built."
+        ),
+    )
 
     @field_validator("map")
     @classmethod
@@ -269,21 +286,24 @@ def resolve_checkpoint(checkpoint: str, checkpoint_dir: Path) -> Path:
 
 
 class Condition(MapChoice):
-    """One condition of a block: an action map with its weights and config.
+    """One condition of a block: an action map with its weights and config."""
 
-    Attributes:
-        name: What the export's ``condition`` column says (analysts are unblinded). Defaults to the map
-            name; two conditions of one block that share a map need distinct names (``dpc_1mode``).
-        label: The neutral label participants see. Defaults to the protocol's ``label_format`` with
-            a letter that runs on across the cohort's blocks ("Interface A", "Interface B", ...; the
-            second block continues with the next letter), so one session never shows two maps under
-            one label.
-        notes: For the experimenter; never shown to participants.
-    """
-
-    name: Identifier | None = None
-    label: Annotated[str, StringConstraints(min_length=1, max_length=40)] | None = None
-    notes: Text = ""
+    name: Identifier | None = Field(
+        default=None,
+        description=(
+            "What the export's condition column says (analysts are unblinded). Defaults to the map name; "
+            "two conditions of one block that share a map need distinct names (dpc_1mode)."
+        ),
+    )
+    label: Annotated[str, StringConstraints(min_length=1, max_length=40)] | None = Field(
+        default=None,
+        description=(
+            "The neutral label participants see. Defaults to the protocol's label_format with a letter "
+            "that runs on across the cohort's blocks (Interface A, Interface B, ...; the second block "
+            "continues with the next letter), so one session never shows two maps under one label."
+        ),
+    )
+    notes: Text = Field(default="", description="For the experimenter; never shown to participants.")
 
     @model_validator(mode="after")
     def _default_name(self) -> Condition:
@@ -305,15 +325,12 @@ def _is_identifier(value: str) -> bool:
 
 
 class Phase(StrictModel):
-    """A run of trials of one condition.
+    """A run of trials of one condition."""
 
-    Attributes:
-        trials: How many trials.
-        time_limit_s: Each trial's limit in [s]; defaults to the task's own limit.
-    """
-
-    trials: int = Field(ge=0, le=100)
-    time_limit_s: PositiveSeconds | None = None
+    trials: int = Field(ge=0, le=100, description="How many trials (a count).")
+    time_limit_s: PositiveSeconds | None = Field(
+        default=None, description="Each trial's limit in [s]; defaults to the task's own limit."
+    )
 
 
 def _survey_shorthand(value: Any) -> Any:
@@ -321,19 +338,24 @@ def _survey_shorthand(value: Any) -> Any:
 
 
 class Surveys(StrictModel):
-    """Which questionnaires a block schedules, and when.
+    """Which questionnaires a block schedules, and when. Written either as the list of instruments or
+    as a mapping."""
 
-    Attributes:
-        instruments: ``competence`` (Table B.1), ``likert`` (the 10 items of Table B.2), ``likert5``
-            (the 5 items of §4.1.2), ``nasa_tlx_raw`` or ``nasa_tlx_weighted`` (with the 15 pairs).
-        when: ``after_condition`` (after the last trial of every condition) or ``after_block``.
-        order: ``fixed`` as listed, or ``random``: shuffled per participant and condition, from the
-            study seed.
-    """
-
-    instruments: list[InstrumentName] = Field(min_length=1)
-    when: Literal["after_condition", "after_block"] = "after_condition"
-    order: Literal["fixed", "random"] = "fixed"
+    instruments: list[InstrumentName] = Field(
+        min_length=1,
+        description=(
+            "The questionnaires: competence (Table B.1), likert (the 10 items of Table B.2), likert5 (the "
+            "5 items of §4.1.2), nasa_tlx_raw or nasa_tlx_weighted (with the 15 pairs)."
+        ),
+    )
+    when: Literal["after_condition", "after_block"] = Field(
+        default="after_condition",
+        description="after_condition (after the last trial of every condition) or after_block.",
+    )
+    order: Literal["fixed", "random"] = Field(
+        default="fixed",
+        description="fixed: as listed; random: shuffled per participant and condition, from the study seed.",
+    )
 
     @field_validator("instruments")
     @classmethod
@@ -345,7 +367,9 @@ class Surveys(StrictModel):
         return value
 
 
-SurveysField = Annotated[Surveys, BeforeValidator(_survey_shorthand)]
+SurveysField = Annotated[
+    Surveys, BeforeValidator(_survey_shorthand, json_schema_input_type=list[InstrumentName] | Surveys)
+]
 
 
 def _task_registered(value: str, info: ValidationInfo) -> str:
@@ -370,25 +394,21 @@ def _default_limit(limit: float | None, task: str, info: ValidationInfo) -> floa
 
 
 class Practice(MapChoice):
-    """Practice before the blocks, on a map and task combination the blocks do not use (§4.2.1).
+    """Practice before the blocks, on a map and task combination the blocks do not use (§4.2.1)."""
 
-    Attributes:
-        task: Registered task name.
-        robot: Registered robot; defaults to the protocol's.
-        trials: Number of practice trials.
-        time_limit_s: Each practice trial's limit in [s]; defaults to the task's own.
-        allow_reset: Whether the reset button works; defaults to the protocol's.
-        label: What participants see.
-        instructions: Shown before the practice.
-    """
-
-    task: str
-    robot: str | None = None
-    trials: int = Field(default=1, ge=1, le=20)
-    time_limit_s: PositiveSeconds | None = None
-    allow_reset: bool | None = None
-    label: Annotated[str, StringConstraints(min_length=1, max_length=40)] = "Practice"
-    instructions: Text = ""
+    task: str = Field(description="Registered task name.")
+    robot: str | None = Field(default=None, description="Registered robot; defaults to the protocol's.")
+    trials: int = Field(default=1, ge=1, le=20, description="Number of practice trials (a count).")
+    time_limit_s: PositiveSeconds | None = Field(
+        default=None, description="Each practice trial's limit in [s]; defaults to the task's own."
+    )
+    allow_reset: bool | None = Field(
+        default=None, description="Whether the reset button works; defaults to the protocol's."
+    )
+    label: Annotated[str, StringConstraints(min_length=1, max_length=40)] = Field(
+        default="Practice", description="What participants see."
+    )
+    instructions: Text = Field(default="", description="Shown before the practice.")
 
     _check_task = field_validator("task")(classmethod(lambda cls, v, info: _task_registered(v, info)))
     _check_robot = field_validator("robot")(classmethod(lambda cls, v, info: _robot_registered(v, info)))
@@ -400,33 +420,30 @@ class Practice(MapChoice):
 
 
 class Block(StrictModel):
-    """One task and the conditions a participant uses on it.
+    """One task and the conditions a participant uses on it."""
 
-    Attributes:
-        id: Unique within the protocol (or cohort).
-        task: Registered task name.
-        robot: Registered robot; defaults to the protocol's.
-        title: Heading participants see; defaults to the task name.
-        instructions: Shown before the block's first trial.
-        conditions: The conditions, each an action map.
-        condition_order: How the order of conditions is counterbalanced.
-        training: Training trials per condition (counted as practice in the export).
-        test: Test trials per condition.
-        allow_reset: Whether the reset button works; defaults to the protocol's.
-        surveys: Questionnaires scheduled in this block.
-    """
-
-    id: Identifier
-    task: str
-    robot: str | None = None
-    title: Annotated[str, StringConstraints(max_length=200)] | None = None
-    instructions: Text = ""
-    conditions: list[Condition] = Field(min_length=1, max_length=12)
-    condition_order: CounterbalanceField = Field(default_factory=Counterbalance)
-    training: Phase = Field(default_factory=lambda: Phase(trials=0))
-    test: Phase
-    allow_reset: bool | None = None
-    surveys: SurveysField | None = None
+    id: Identifier = Field(description="Unique within the protocol (or cohort); a lower-case identifier.")
+    task: str = Field(description="Registered task name.")
+    robot: str | None = Field(default=None, description="Registered robot; defaults to the protocol's.")
+    title: Annotated[str, StringConstraints(max_length=200)] | None = Field(
+        default=None, description="Heading participants see; defaults to the task name."
+    )
+    instructions: Text = Field(default="", description="Shown before the block's first trial.")
+    conditions: list[Condition] = Field(
+        min_length=1, max_length=12, description="The conditions, each an action map (1 to 12)."
+    )
+    condition_order: CounterbalanceField = Field(
+        default_factory=Counterbalance, description="How the order of conditions is counterbalanced."
+    )
+    training: Phase = Field(
+        default_factory=lambda: Phase(trials=0),
+        description="Training trials per condition (counted as practice in the export).",
+    )
+    test: Phase = Field(description="Test trials per condition (at least one).")
+    allow_reset: bool | None = Field(
+        default=None, description="Whether the reset button works; defaults to the protocol's."
+    )
+    surveys: SurveysField | None = Field(default=None, description="Questionnaires scheduled in this block.")
 
     _check_task = field_validator("task")(classmethod(lambda cls, v, info: _task_registered(v, info)))
     _check_robot = field_validator("robot")(classmethod(lambda cls, v, info: _robot_registered(v, info)))
@@ -457,72 +474,79 @@ class Block(StrictModel):
 
 
 class Cohort(StrictModel):
-    """A between-subject group with its own practice and blocks (the Shelf cohorts of §4.2).
+    """A between-subject group with its own practice and blocks (the Shelf cohorts of §4.2)."""
 
-    Attributes:
-        name: Unique cohort name (the export's ``cohort`` column).
-        site: Where this cohort runs (``kinova_lab``); enrolment at a site allocates among its cohorts.
-        target_n: Planned number of participants (reported; allocation does not stop at it).
-        description: For the experimenter.
-        practice: Replaces the protocol's practice for this cohort.
-        blocks: Replaces the protocol's blocks for this cohort.
-        block_order: Replaces the protocol's block order for this cohort.
-    """
-
-    name: Identifier
-    site: Identifier | None = None
-    target_n: int | None = Field(default=None, ge=1)
-    description: Text = ""
-    practice: Practice | None = None
-    blocks: list[Block] | None = None
-    block_order: CounterbalanceField | None = None
+    name: Identifier = Field(description="Unique cohort name (the export's cohort column); a lower-case identifier.")
+    site: Identifier | None = Field(
+        default=None,
+        description="Where this cohort runs (kinova_lab); enrolment at a site allocates among its cohorts.",
+    )
+    target_n: int | None = Field(
+        default=None, ge=1,
+        description="Planned number of participants (a count; reported, allocation does not stop at it).",
+    )
+    description: Text = Field(default="", description="For the experimenter.")
+    practice: Practice | None = Field(default=None, description="Replaces the protocol's practice for this cohort.")
+    blocks: list[Block] | None = Field(default=None, description="Replaces the protocol's blocks for this cohort.")
+    block_order: CounterbalanceField | None = Field(
+        default=None, description="Replaces the protocol's block order for this cohort."
+    )
 
 
 class Protocol(StrictModel):
-    """A whole study.
+    """A whole study: one protocol file of ``teleop-study``."""
 
-    Attributes:
-        schema_version: Always 1.
-        name: The study's name (unique in a database), lower-case identifier.
-        title: Shown to participants; must not reveal the conditions.
-        description: For the experimenter.
-        reference: Where the design comes from (a thesis section).
-        robot: Default robot of the practice and blocks.
-        target_n: Planned number of participants of a protocol without cohorts (reported only).
-        seed: Study seed for counterbalancing; ``study create --seed`` overrides it, and a random one
-            is drawn (and stored) when neither is given.
-        consent: Consent text shown first; the participant must accept it.
-        instructions: Instructions shown after consent.
-        completion_url: Where participants go at the end (an online panel's completion link).
-        allow_reset: Whether the reset button works, unless a block says otherwise.
-        label_format: Neutral label pattern; ``{letter}`` is the condition's letter (see Condition.label).
-        practice: Practice on a held-out map and task before the blocks.
-        blocks: The blocks, for every cohort that does not bring its own.
-        block_order: How the order of blocks is counterbalanced.
-        cohorts: Between-subject cohorts; without them everyone is in cohort ``main``.
-        analysis: The comparisons the study was designed for, pooled across tasks and cohorts
-            (:mod:`analysis.design`); every task, cohort, condition and survey metric they name must
-            exist in the protocol.
-    """
-
-    schema_version: Literal[1] = SCHEMA_VERSION
-    name: Identifier
-    title: Annotated[str, StringConstraints(min_length=1, max_length=200)]
-    description: Text = ""
-    reference: Text = ""
-    robot: str
-    target_n: int | None = Field(default=None, ge=1)
-    seed: int | None = Field(default=None, ge=0, lt=2**63)
-    consent: Annotated[str, StringConstraints(min_length=1, max_length=50_000)]
-    instructions: Annotated[str, StringConstraints(min_length=1, max_length=50_000)]
-    completion_url: Annotated[str, StringConstraints(pattern=r"^https?://\S+$", max_length=2000)] | None = None
-    allow_reset: bool = True
-    label_format: Annotated[str, StringConstraints(pattern=r".*\{letter\}.*", max_length=40)] = "Interface {letter}"
-    practice: Practice | None = None
-    blocks: list[Block] = Field(default_factory=list, max_length=20)
-    block_order: CounterbalanceField = Field(default_factory=Counterbalance)
-    cohorts: list[Cohort] = Field(default_factory=list, max_length=50)
-    analysis: AnalysisPlan | None = None
+    schema_version: Literal[1] = Field(default=SCHEMA_VERSION, description="The protocol format's version; always 1.")
+    name: Identifier = Field(description="The study's name (unique in a database); a lower-case identifier.")
+    title: Annotated[str, StringConstraints(min_length=1, max_length=200)] = Field(
+        description="Shown to participants; must not reveal the conditions."
+    )
+    description: Text = Field(default="", description="For the experimenter.")
+    reference: Text = Field(default="", description="Where the design comes from (a thesis section).")
+    robot: str = Field(description="Registered robot; the default robot of the practice and blocks.")
+    target_n: int | None = Field(
+        default=None, ge=1,
+        description="Planned number of participants of a protocol without cohorts (a count; reported only).",
+    )
+    seed: int | None = Field(
+        default=None, ge=0, lt=2**63,
+        description=(
+            "Study seed for counterbalancing (an integer in [0, 2^63)); study create --seed overrides it, "
+            "and a random one is drawn (and stored) when neither is given."
+        ),
+    )
+    consent: Annotated[str, StringConstraints(min_length=1, max_length=50_000)] = Field(
+        description="Consent text shown first; the participant must accept it."
+    )
+    instructions: Annotated[str, StringConstraints(min_length=1, max_length=50_000)] = Field(
+        description="Instructions shown after consent."
+    )
+    completion_url: Annotated[str, StringConstraints(pattern=r"^https?://\S+$", max_length=2000)] | None = Field(
+        default=None, description="Where participants go at the end (an online panel's completion link, http(s))."
+    )
+    allow_reset: bool = Field(default=True, description="Whether the reset button works, unless a block says otherwise.")
+    label_format: Annotated[str, StringConstraints(pattern=r".*\{letter\}.*", max_length=40)] = Field(
+        default="Interface {letter}",
+        description="Neutral label pattern; {letter} is the condition's letter (see the condition's label).",
+    )
+    practice: Practice | None = Field(default=None, description="Practice on a held-out map and task before the blocks.")
+    blocks: list[Block] = Field(
+        default_factory=list, max_length=20, description="The blocks, for every cohort that does not bring its own."
+    )
+    block_order: CounterbalanceField = Field(
+        default_factory=Counterbalance, description="How the order of blocks is counterbalanced."
+    )
+    cohorts: list[Cohort] = Field(
+        default_factory=list, max_length=50,
+        description="Between-subject cohorts; without them everyone is in cohort main.",
+    )
+    analysis: AnalysisPlan | None = Field(
+        default=None,
+        description=(
+            "The comparisons the study was designed for, pooled across tasks and cohorts; every task, "
+            "cohort, condition and survey metric they name must exist in the protocol."
+        ),
+    )
 
     _check_robot = field_validator("robot")(classmethod(lambda cls, v, info: _robot_registered(v, info)))
 
