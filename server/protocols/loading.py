@@ -77,24 +77,57 @@ class _StrictLoader(yaml.SafeLoader):
         return super().construct_mapping(node, deep=deep)
 
 
+class ProtocolYamlError(ProtocolError):
+    """A protocol's text is not YAML, or not a mapping.
+
+    Attributes:
+        line: The 1-based line the parser stopped at, when it says.
+    """
+
+    def __init__(self, message: str, *, line: int | None = None) -> None:
+        super().__init__(message)
+        self.line = line
+
+
 def read_yaml(text: str, *, source: str = "<protocol>") -> dict[str, Any]:
-    """Parse protocol YAML into a mapping; malformed YAML raises :class:`ProtocolError`."""
+    """Parse protocol YAML into a mapping; malformed YAML raises :class:`ProtocolYamlError`."""
     try:
         data = yaml.load(text, Loader=_StrictLoader)  # noqa: S506 (a SafeLoader subclass)
     except yaml.YAMLError as exc:
-        raise ProtocolError(f"{source}: not valid YAML: {exc}") from None
+        raise ProtocolYamlError(f"{source}: not valid YAML: {exc}", line=_error_line(exc, text)) from None
     if not isinstance(data, dict):
-        raise ProtocolError(f"{source}: a protocol must be a YAML mapping, got {type(data).__name__}")
+        raise ProtocolYamlError(f"{source}: a protocol must be a YAML mapping, got {type(data).__name__}", line=1)
     return data
+
+
+def _error_line(exc: yaml.YAMLError, text: str) -> int | None:
+    """Where the parser stopped; where the unclosed construct began when it stopped at the end."""
+    problem, context = getattr(exc, "problem_mark", None), getattr(exc, "context_mark", None)
+    if problem is not None and context is not None and problem.index >= len(text.rstrip()):
+        problem = context
+    mark = problem or context
+    return mark.line + 1 if mark is not None else None
+
+
+def validation_entries(exc: ValidationError) -> list[tuple[tuple[str | int, ...], str]]:
+    """Each problem as (field location, message): pydantic's union tags and "Value error, " dropped."""
+    return [
+        (
+            tuple(part for part in error["loc"] if not _is_union_tag(part)),
+            error["msg"].removeprefix("Value error, "),
+        )
+        for error in exc.errors(include_url=False)
+    ]
+
+
+def field_path(location: tuple[str | int, ...]) -> str:
+    """``blocks.0.test.time_limit_s``, or ``(top level)`` for the whole protocol."""
+    return ".".join(str(part) for part in location) or "(top level)"
 
 
 def format_validation_error(exc: ValidationError, source: str) -> str:
     """One line per problem: ``<field path>: <message>``."""
-    lines = []
-    for error in exc.errors(include_url=False):
-        loc = ".".join(str(part) for part in error["loc"] if not _is_union_tag(part)) or "(top level)"
-        message = error["msg"].removeprefix("Value error, ")
-        lines.append(f"  {loc}: {message}")
+    lines = [f"  {field_path(location)}: {message}" for location, message in validation_entries(exc)]
     count = len(lines)
     return f"{source}: invalid protocol ({count} problem{'s' if count != 1 else ''}):\n" + "\n".join(lines)
 
@@ -121,11 +154,19 @@ def parse_protocol(
     """
     if isinstance(data, str):
         data = read_yaml(data, source=source)
-    context = {"names": names if names is not None else registered_names(), "checkpoint_dir": checkpoint_dir}
     try:
-        return Protocol.model_validate(data, context=context)
+        return validate_mapping(data, names=names, checkpoint_dir=checkpoint_dir)
     except ValidationError as exc:
         raise ProtocolError(format_validation_error(exc, source)) from None
+
+
+def validate_mapping(
+    data: dict[str, Any], *, names: KnownNames | None = None, checkpoint_dir: Path | None = None
+) -> Protocol:
+    """The protocol of a parsed mapping, checked against the registries; raises pydantic's
+    ``ValidationError`` (:func:`parse_protocol` turns it into the command line's message)."""
+    context = {"names": names if names is not None else registered_names(), "checkpoint_dir": checkpoint_dir}
+    return Protocol.model_validate(data, context=context)
 
 
 def load_protocol(

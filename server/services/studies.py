@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import hashlib
 import secrets
+from collections import defaultdict
 from dataclasses import dataclass
 from typing import Literal
 
@@ -11,6 +12,7 @@ from sqlalchemy import func, select
 from sqlalchemy.orm import Session
 
 from server.protocols import Protocol, from_snapshot, snapshot
+from server.protocols.plan import design_factors
 from server.services import audit
 from server.services._tx import committing
 from server.services.errors import ConflictError, NotFoundError
@@ -71,11 +73,23 @@ def _add_version(db: Session, study: Study, protocol: Protocol, source: str, act
 
 
 def update_protocol(db: Session, study: Study, protocol: Protocol, source: str, *, actor: str) -> ProtocolVersion:
-    """Store a new protocol version; new enrolments use it, enrolled participants keep theirs."""
+    """Store a new protocol version; new enrolments use it, enrolled participants keep theirs.
+
+    Raises:
+        ConflictError: The study is closed, or the version would break participants already enrolled
+            (:func:`enrolled_conflicts`, each named).
+    """
     with committing(db):
         study = _lock(db, study.id)
         if study.enrolment == "closed":
             raise ConflictError(f"study {study.name!r} is closed; its protocol can no longer change")
+        conflicts = enrolled_conflicts(db, study, protocol)
+        if conflicts:
+            raise ConflictError(
+                "this protocol version would break participants already enrolled: " + "; ".join(conflicts)
+                + ". Keep the design of cohorts that have participants (texts, trial counts, time limits and "
+                "surveys may change), or put the new design in a new cohort"
+            )
         number = (db.scalar(select(func.max(ProtocolVersion.version)).where(ProtocolVersion.study_id == study.id)) or 0) + 1
         version = _add_version(db, study, protocol, source, actor, number)
         study.title = protocol.title
@@ -84,6 +98,63 @@ def update_protocol(db: Session, study: Study, protocol: Protocol, source: str, 
             protocol_version=number, protocol_sha256=version.sha256,
         )
     return version
+
+
+def enrolled_conflicts(db: Session, study: Study, protocol: Protocol) -> list[str]:
+    """What ``protocol`` would change under the participants already enrolled (withdrawn ones aside).
+
+    Enrolled participants keep their own plan, but their data and the allocation stay with their
+    cohort: a new version must not remove a cohort that has participants, move it to another site,
+    change its blocks or its conditions (a condition name would then stand for two maps in one
+    export), or change its counterbalancing (new participants continue the cohort's slot count, so
+    the sequences would no longer be balanced across the cohort). Returns one sentence per cohort.
+    """
+    current = version_protocol(latest_version(db, study))
+    codes: dict[str, list[str]] = defaultdict(list)
+    rows = db.execute(
+        select(Participant.cohort, Participant.code)
+        .where(Participant.study_id == study.id, Participant.status != "withdrawn")
+        .order_by(Participant.code)
+    )
+    for cohort, code in rows:
+        codes[cohort].append(code)
+    old = {design.name for design in current.designs()}
+    new = {design.name for design in protocol.designs()}
+    conflicts = []
+    for cohort, members in sorted(codes.items()):
+        shown = ", ".join(members[:5]) + (", ..." if len(members) > 5 else "")
+        who = f"cohort {cohort!r} has {len(members)} enrolled participant(s) ({shown})"
+        if cohort not in new:
+            conflicts.append(f"{who} and this version removes it")
+        elif cohort in old:
+            change = _design_change(current, protocol, cohort, study.seed)
+            if change:
+                conflicts.append(f"{who} and this version changes {change}")
+    return conflicts
+
+
+def _design_change(old: Protocol, new: Protocol, cohort: str, seed: int) -> str | None:
+    """The first difference that matters to a cohort's enrolled participants, in words, or None."""
+    before, after = old.design(cohort), new.design(cohort)
+    if before.site != after.site:
+        return f"its site from {before.site!r} to {after.site!r}"
+    blocks_old = [(b.id, b.task, old.robot_of(b.robot)) for b in before.blocks]
+    blocks_new = [(b.id, b.task, new.robot_of(b.robot)) for b in after.blocks]
+    if blocks_old != blocks_new:
+        return f"its blocks (id, task, robot) from {blocks_old} to {blocks_new}"
+    for block_old, block_new in zip(before.blocks, after.blocks):
+        conditions_old = [_condition_identity(c) for c in block_old.conditions]
+        conditions_new = [_condition_identity(c) for c in block_new.conditions]
+        if conditions_old != conditions_new:
+            return (f"block {block_old.id!r}'s conditions (name, map, checkpoint, config, n_modes) from "
+                    f"{conditions_old} to {conditions_new}")
+    if design_factors(before, seed) != design_factors(after, seed):
+        return "its counterbalancing (block_order or condition_order): its sequences would differ"
+    return None
+
+
+def _condition_identity(condition) -> tuple:
+    return (condition.name, condition.map, condition.checkpoint, sorted(condition.config.items()), condition.n_modes)
 
 
 _TRANSITIONS: dict[str, set[str]] = {"open": {"paused", "closed"}, "paused": {"open", "closed"}, "closed": set()}

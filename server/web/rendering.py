@@ -28,6 +28,7 @@ STATIC_FILES = {
     "instructions.js": "text/javascript; charset=utf-8",
     "survey.js": "text/javascript; charset=utf-8",
     "live.js": "text/javascript; charset=utf-8",
+    "builder.js": "text/javascript; charset=utf-8",
 }
 STATIC_PREFIX = "/static/web"
 

@@ -13,6 +13,8 @@ experimenters enrol, abort, reset or record. One module per concern:
 * :mod:`.live`: ``/dashboard/live/<participant id>`` shows a running session read-only: the same
   scene (its own viewer connection, which sends nothing back), the HUD state with the real
   condition, the participant's latest input, and buttons to abort the trial or reset the scene;
+* :mod:`.builder`: ``/dashboard/builder`` writes, checks and previews a protocol, creates the study,
+  and publishes new protocol versions (admins and experimenters);
 * :mod:`.demos`: ``/dashboard/demos`` drives a task with ``cartesian_ms`` in the browser (through the
   same input pump as a participant, :mod:`server.web.input_pump`) and saves the episodes with
   :class:`~server.live.recording.DemoRecorder` for ``teleop-study train``.
@@ -22,10 +24,10 @@ from __future__ import annotations
 
 from fastapi import APIRouter
 
-from server.web.dashboard import demos, live, login, studies
+from server.web.dashboard import builder, demos, live, login, studies
 
 router = APIRouter(include_in_schema=False)
-for _module in (login, studies, live, demos):
+for _module in (login, studies, live, demos, builder):
     router.include_router(_module.router)
 
 __all__ = ["router"]

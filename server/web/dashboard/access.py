@@ -53,5 +53,16 @@ def control_user(request: Request) -> tuple[User | None, Response | None]:
     return user, None
 
 
+def control_page_user(request: Request) -> tuple[User | None, Response | None]:
+    """For pages only admins and experimenters may open: the user, or the login redirect / a 403."""
+    user = user_of(request)
+    if user is None:
+        return None, login_redirect()
+    if user.role not in CONTROL_ROLES:
+        return None, render("message.html", status_code=403, title=TITLE, heading="Not for your role",
+                            message=f"Role {user.role!r} may not open this page; it needs admin or experimenter.")
+    return user, None
+
+
 def page(name: str, user: User, **context) -> Response:
     return render(name, title=TITLE, user=user, **context)
