@@ -229,7 +229,9 @@ def test_the_builder_checks_previews_and_creates(dash):
     assert checked.status_code == 422 and textarea(checked.text) == two_errors()  # nothing lost
     lines = [line_containing(two_errors(), "robot: pandaa"), line_containing(two_errors(), "time_limit_s: -60")]
     assert re.findall(r'<li data-line="(\d+)" data-path="([^"]+)"', checked.text) == [(str(lines[0]), "robot"), (str(lines[1]), "blocks.0.test.time_limit_s")]
-    assert all(f'<li id="L{n}" class="bad">' in checked.text for n in lines)
+    marked = re.findall(r'<div id="L(\d+)" class="(bad|near)">', checked.text)
+    assert [int(n) for n, kind in marked if kind == "bad"] == lines  # each with two lines either side
+    assert [int(n) for n, _ in marked] == [n for line in lines for n in range(line - 2, line + 3)]
 
     named = DEMO.replace("name: demo\n", "name: built\n").replace("seed: 20240601\n", "")
     previewed = post(client, "/dashboard/builder", named, "preview")

@@ -196,12 +196,24 @@ def _editor(request: Request, text: str, diagnosis: Diagnosis | None, seed: int 
     problems = diagnosis.problems if diagnosis is not None else []
     plan = preview(diagnosis.protocol, seed) if with_preview and diagnosis is not None and diagnosis.valid else None
     return {
-        "text": text, "lines": text.split("\n"), "problems": problems,
-        "bad_lines": {p.line for p in problems if p.line is not None},
+        "text": text, "problems": problems, "excerpt": problem_excerpt(text, problems),
         "checked": diagnosis is not None, "valid": bool(diagnosis and diagnosis.valid),
         "seed": "" if seed is None else seed, "seed_editable": seed_editable, "message": message, "plan": plan,
         "picks": _checkpoint_picks(request, text), "shipped": shipped_protocols(),
     }
+
+
+def problem_excerpt(text: str, problems: list[Problem], *, context: int = 2) -> list[tuple[int, str, bool] | None]:
+    """The lines around each problem's line as (number, text, has a problem); None marks a gap."""
+    bad = {p.line for p in problems if p.line is not None}
+    lines = text.split("\n")
+    shown = sorted({n for line in bad for n in range(line - context, line + context + 1) if 1 <= n <= len(lines)})
+    excerpt: list[tuple[int, str, bool] | None] = []
+    for number in shown:
+        if excerpt and excerpt[-1] is not None and excerpt[-1][0] != number - 1:
+            excerpt.append(None)
+        excerpt.append((number, lines[number - 1], number in bad))
+    return excerpt
 
 
 def _checkpoint_picks(request: Request, text: str) -> list[tuple[Any, list[CheckpointInfo]]]:
