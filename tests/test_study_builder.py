@@ -15,7 +15,7 @@ from fastapi.testclient import TestClient
 from server.core.config import SHIPPED_CHECKPOINT_DIR
 from server.protocols import ProtocolError, build_plan, load_protocol, parse_protocol
 from server.protocols.diagnostics import checkpoint_slots, diagnose, fill_checkpoint
-from server.protocols.preview import preview
+from server.protocols.preview import MAX_SEQUENCES_SHOWN, preview
 from server.services import accounts, audit, enrolment, studies
 from server.services.checkpoints import catalog, fitting
 from server.services.errors import ConflictError
@@ -89,6 +89,21 @@ def test_the_preview_shows_the_sequences_enrolment_hands_out(name):
         trials = [s for s in first.steps if s.kind == "trial"]
         assert cohort.duration.trials == len(trials)
         assert cohort.duration.trials_s == pytest.approx(sum(s.time_limit_s for s in trials))
+
+
+def many_orders() -> str:
+    """The demo with seven conditions in random permutations: 7! = 5040 orders."""
+    return DEMO.replace("condition_order: williams", "condition_order: random_permutations").replace(
+        "      - map: joint_ms\n        n_modes: 4\n",
+        "      - map: joint_ms\n        n_modes: 4\n"
+        + "".join(f"      - map: joint_ms\n        name: joint_{k}\n        n_modes: 4\n" for k in range(4)))
+
+
+def test_a_design_with_thousands_of_orders_lists_only_the_first():
+    (cohort,) = preview(parse_protocol(many_orders()), 1).cohorts
+    (block,) = cohort.blocks
+    assert (block.order_row_count, cohort.balance.sequences) == (5040, 5040)  # 7 conditions: 7!
+    assert len(block.order_rows) == len(cohort.sequences) == MAX_SEQUENCES_SHOWN
 
 
 def test_the_preview_says_how_the_target_n_falls_on_the_sequences():
@@ -296,3 +311,12 @@ def test_bad_builder_input_gets_a_clear_answer(dash):
     assert huge.status_code == 413 and "the builder takes at most" in huge.text
     assert client.get("/dashboard/builder/studies/999").status_code == 404
     assert yaml.safe_load(textarea(client.get("/dashboard/builder?start=demo.yaml").text))["name"] == "demo"
+
+
+def test_the_preview_page_of_a_large_design_lists_the_first_sequences(dash):
+    client, _ = dash
+    login(client, "erin")
+    page = post(client, "/dashboard/builder", many_orders(), "preview").text
+    assert f"The first {MAX_SEQUENCES_SHOWN} of 5040 sequences are listed." in page
+    assert "random_permutations (5040 rows:" in page and "; …)" in page
+    assert len(re.findall(r'<tr data-sequence="', page)) == MAX_SEQUENCES_SHOWN

@@ -44,7 +44,8 @@ class BlockView:
     """One block of a cohort: its conditions, order scheme and rows, trials and surveys.
 
     Attributes:
-        order_rows: The condition-order factor's rows as labels, in the order slots use them.
+        order_rows: The condition-order factor's rows as labels, in the order slots use them (the
+            first :data:`MAX_SEQUENCES_SHOWN`; ``order_row_count`` says how many there are).
         training_trials, test_trials: Trials per condition.
         training_limit_s, test_limit_s: Each trial's limit in [s].
         surveys: Instrument names; ``surveys_when`` and ``surveys_order`` as in the protocol.
@@ -56,6 +57,7 @@ class BlockView:
     conditions: list[ConditionView]
     order_scheme: str
     order_rows: list[list[str]]
+    order_row_count: int
     training_trials: int
     training_limit_s: float | None
     test_trials: int
@@ -124,6 +126,7 @@ class CohortView:
     practice_limit_s: float | None
     block_order_scheme: str
     block_order_rows: list[list[str]]
+    block_order_row_count: int
     blocks: list[BlockView]
     sequences: list[SequenceView]
     balance: Balance
@@ -155,7 +158,8 @@ def _cohort(protocol: Protocol, design: CohortDesign, seed: int) -> CohortView:
         practice_trials=practice.trials if practice is not None else 0,
         practice_limit_s=practice.time_limit_s if practice is not None else None,
         block_order_scheme=design.block_order.scheme,
-        block_order_rows=[[design.blocks[i].id for i in row] for row in factors[0]],
+        block_order_rows=[[design.blocks[i].id for i in row] for row in factors[0][:MAX_SEQUENCES_SHOWN]],
+        block_order_row_count=len(factors[0]),
         blocks=[_block(protocol, block, factors[1 + index]) for index, block in enumerate(design.blocks)],
         sequences=[SequenceView(p.sequence, [(b.block_id, b.labels) for b in p.blocks if b.position > 0]) for p in plans],
         balance=_balance(sizes, design.target_n),
@@ -169,7 +173,8 @@ def _block(protocol: Protocol, block, rows: list[tuple[int, ...]]) -> BlockView:
     return BlockView(
         id=block.id, task=block.task, robot=protocol.robot_of(block.robot), conditions=conditions,
         order_scheme=block.condition_order.scheme,
-        order_rows=[[conditions[i].label for i in row] for row in rows],
+        order_rows=[[conditions[i].label for i in row] for row in rows[:MAX_SEQUENCES_SHOWN]],
+        order_row_count=len(rows),
         training_trials=block.training.trials, training_limit_s=block.training.time_limit_s,
         test_trials=block.test.trials, test_limit_s=block.test.time_limit_s,
         surveys=list(surveys.instruments) if surveys else [],
