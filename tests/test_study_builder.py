@@ -20,6 +20,8 @@ from server.services import accounts, audit, enrolment, studies
 from server.services.checkpoints import catalog, fitting
 from server.services.errors import ConflictError
 from tests.e2e.support import build_app, make_settings
+from tests.test_api import api, create_demo  # noqa: F401 (a fixture)
+from tests.test_api import login as api_login
 
 ROOT = Path(__file__).resolve().parents[1]
 DEMO = (ROOT / "study_protocols" / "demo.yaml").read_text()
@@ -186,6 +188,16 @@ def test_a_version_that_would_break_enrolled_participants_is_refused_naming_them
     for code in ("P0001", "P0002"):
         enrolment.withdraw(db, enrolment.get_participant(db, study, code), actor="test")
     assert studies.update_protocol(db, study, parse_protocol(DEMO.replace("williams", "fixed")), DEMO, actor="test").version == 3
+
+
+def test_the_api_refuses_the_same_version_with_409(api):
+    headers = api_login(api, "experimenter")
+    create_demo(api, headers)
+    api.post("/api/studies/demo/participants", json={"n": 1}, headers=headers)
+    refused = api.put("/api/studies/demo/protocol", json={"protocol_yaml": DEMO.replace("williams", "fixed")}, headers=headers)
+    assert refused.status_code == 409
+    assert "cohort 'main' has 1 enrolled participant(s) (P0001) and this version changes its counterbalancing" in refused.json()["detail"]
+    assert api.get("/api/studies/demo/protocol", headers=headers).json()["version"] == 1
 
 
 # --- the dashboard pages -------------------------------------------------------------------------
