@@ -76,11 +76,19 @@ def test_the_study_page_lists_progress_and_enrols_with_links_shown_once(dash):
     overview = client.get("/dashboard").text
     assert "web_e2e" in overview and "Live sessions" in overview
     page = client.get("/dashboard/studies/1").text
-    assert page.count("<code>consent</code>") == 2  # both enrolled, neither started
-    response = client.post("/dashboard/studies/1/enrol", data={"n": "2"}, headers=ORIGIN)
-    links = re.findall(r"/p/[A-Za-z0-9_-]{32}", response.text)
-    assert len(links) == 2
-    assert client.get("/dashboard/studies/1").text.count("<code>consent</code>") == 4
+    assert page.count("<td>Consent</td>") == 2  # both enrolled, neither started
+    response = client.post("/dashboard/studies/1/enrol", data={"n": "2"}, headers=ORIGIN, follow_redirects=False)
+    assert response.status_code == 303
+    shown = response.headers["location"]
+    assert re.fullmatch(r"/dashboard/studies/1/links/[A-Za-z0-9_-]{22}", shown)
+    links = re.findall(r"/p/[A-Za-z0-9_-]{32}", client.get(shown).text)
+    assert len(set(links)) == 2
+    # Reloading the page shows the same links and enrols nobody.
+    assert re.findall(r"/p/[A-Za-z0-9_-]{32}", client.get(shown).text) == links
+    assert client.get("/dashboard/studies/1").text.count("<td>Consent</td>") == 4
+    # Only the account that issued them sees them.
+    login(client, "ana")
+    assert client.get(shown).status_code == 404
     # A cross-site form cannot enrol.
     assert client.post("/dashboard/studies/1/enrol", data={"n": "1"}, headers={"origin": "https://evil.example"}).status_code == 403
 

@@ -28,6 +28,9 @@ import csv
 import hashlib
 import json
 import math
+import shutil
+import tempfile
+import zipfile
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -139,6 +142,23 @@ class _TrialKey:
 
 def _plan_order(participant: Participant) -> dict[str, int]:
     return {step["key"]: index for index, step in enumerate(participant.plan.get("steps", []))}
+
+
+def export_zip(db: Session, study: Study, *, actor: str) -> Path:
+    """Export the study and zip it as ``<study>-export.zip`` (one folder ``<study>/`` inside) in a
+    new temporary directory; returns the zip's path. The caller removes ``path.parent``."""
+    workdir = Path(tempfile.mkdtemp(prefix="teleop-export-"))
+    try:
+        out = workdir / study.name
+        export_study(db, study, out, actor=actor)
+        archive = workdir / f"{study.name}-export.zip"
+        with zipfile.ZipFile(archive, "w", compression=zipfile.ZIP_DEFLATED) as zipped:
+            for path in sorted(out.iterdir()):
+                zipped.write(path, arcname=f"{study.name}/{path.name}")
+    except BaseException:
+        shutil.rmtree(workdir, ignore_errors=True)
+        raise
+    return archive
 
 
 def export_study(db: Session, study: Study, out_dir: str | Path, *, actor: str) -> ExportSummary:

@@ -23,6 +23,7 @@ from server.live.contract import SessionHandle
 from server.live.manager import SessionManager
 from server.live.recording import DemoRecorder
 from server.live.trial import TrialResult
+from server.web.issued_links import IssuedLinks
 from server.services import participation, runs
 from server.storage.tables import Participant
 
@@ -70,6 +71,8 @@ class WebRuntime:
         self.bindings: dict[int, ParticipantBinding] = {}
         #: Each experimenter's demonstration run, by username.
         self.demos: dict[str, DemoRecorder] = {}
+        #: Participant links just issued in the dashboard (shown again on reload, never stored).
+        self.issued_links = IssuedLinks()
 
     # ---------------------------------------------------------------------------------------------
 

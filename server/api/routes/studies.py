@@ -3,9 +3,6 @@
 from __future__ import annotations
 
 import shutil
-import tempfile
-import zipfile
-from pathlib import Path
 
 from fastapi import APIRouter, BackgroundTasks, status
 from fastapi.responses import FileResponse
@@ -31,7 +28,7 @@ from server.api.schemas import (
 from server.core.config import Settings
 from server.protocols import CohortCount, cohort_sequence_count, parse_protocol
 from server.services import audit, enrolment, runs, studies
-from server.services.export import export_study
+from server.services.export import export_zip
 from server.storage.tables import Participant, Study
 
 router = APIRouter(prefix="/api/studies", tags=["studies"])
@@ -177,16 +174,6 @@ def get_audit(study_ref: str, user: ExperimenterUser, db: SessionDep) -> list[Au
 def export(study_ref: str, user: ReaderUser, db: SessionDep, background: BackgroundTasks) -> FileResponse:
     """The de-identified export (trials.csv, surveys.csv, ticks.parquet, README, ...) as a zip."""
     study = studies.get_study(db, study_ref)
-    workdir = Path(tempfile.mkdtemp(prefix="teleop-export-"))
-    try:
-        out = workdir / study.name
-        export_study(db, study, out, actor=actor_of(user))
-        archive = workdir / f"{study.name}.zip"
-        with zipfile.ZipFile(archive, "w", compression=zipfile.ZIP_DEFLATED) as zipped:
-            for path in sorted(out.iterdir()):
-                zipped.write(path, arcname=f"{study.name}/{path.name}")
-    except BaseException:
-        shutil.rmtree(workdir, ignore_errors=True)
-        raise
-    background.add_task(shutil.rmtree, workdir, ignore_errors=True)
-    return FileResponse(archive, media_type="application/zip", filename=f"{study.name}-export.zip")
+    archive = export_zip(db, study, actor=actor_of(user))
+    background.add_task(shutil.rmtree, archive.parent, ignore_errors=True)
+    return FileResponse(archive, media_type="application/zip", filename=archive.name)

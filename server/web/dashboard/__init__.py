@@ -9,7 +9,9 @@ experimenters enrol, abort, reset or record. One module per concern:
 * :mod:`.access`: who is logged in and who may change things (shared by the others);
 * :mod:`.login`: ``/dashboard/login`` and ``/dashboard/logout``;
 * :mod:`.studies`: ``/dashboard`` lists the studies and the live sessions, ``/dashboard/studies/<id>``
-  a study's participants with their progress (and enrols more);
+  a study's participants with their progress;
+* :mod:`.participants`: enrolment, the new links (shown once, with a copy button), reissuing and
+  withdrawing, and the data download;
 * :mod:`.live`: ``/dashboard/live/<participant id>`` shows a running session read-only: the same
   scene (its own viewer connection, which sends nothing back), the HUD state with the real
   condition, the participant's latest input, and buttons to abort the trial or reset the scene;
@@ -22,10 +24,10 @@ from __future__ import annotations
 
 from fastapi import APIRouter
 
-from server.web.dashboard import demos, live, login, studies
+from server.web.dashboard import demos, live, login, participants, studies
 
 router = APIRouter(include_in_schema=False)
-for _module in (login, studies, live, demos):
+for _module in (login, studies, participants, live, demos):
     router.include_router(_module.router)
 
 __all__ = ["router"]

@@ -4,10 +4,11 @@ from __future__ import annotations
 
 from fastapi import Request
 from fastapi.responses import JSONResponse, RedirectResponse, Response
+from sqlalchemy.orm import Session
 from starlette.requests import HTTPConnection
 
 from server.api.deps import cookie_user
-from server.storage.tables import User
+from server.storage.tables import Study, User
 from server.web.rendering import origin_allowed, read_form, render
 from server.web.runtime import WebRuntime
 
@@ -55,3 +56,27 @@ def control_user(request: Request) -> tuple[User | None, Response | None]:
 
 def page(name: str, user: User, **context) -> Response:
     return render(name, title=TITLE, user=user, **context)
+
+
+def study_access(
+    request: Request, db: Session, study_id: int, *, control: bool = False
+) -> tuple[User | None, Study | None, Response | None]:
+    """The one gate of every route that takes a study id: (user, study, None) when the request may
+    see (``control``: change) the study, else (None, None, the response refusing it).
+
+    A page asked for without a login is sent to the login page; a form posted without one is
+    answered 401 (see :func:`control_user`).
+    """
+    if control:
+        user, refused = control_user(request)
+        if refused is not None:
+            return None, None, refused
+    else:
+        user = user_of(request)
+        if user is None:
+            return None, None, login_redirect()
+    study = db.get(Study, study_id)
+    if study is None:
+        return None, None, render("message.html", status_code=404, title=TITLE,
+                                  heading="No such study", message=f"There is no study {study_id}.")
+    return user, study, None

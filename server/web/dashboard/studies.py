@@ -6,24 +6,20 @@ import datetime as dt
 from typing import Any
 
 from fastapi import APIRouter, Request
-from fastapi.responses import JSONResponse, Response
-from starlette.concurrency import run_in_threadpool
+from fastapi.responses import Response
 
-from server.kernel.errors import TeleopStudyError
-from server.services import enrolment, runs, studies
-from server.services.errors import ConflictError
-from server.storage.tables import Participant, Study
+from server.services import runs, studies
+from server.storage.tables import Participant
 from server.web.dashboard.access import (
     CONTROL_ROLES,
-    TITLE,
-    control_user,
     login_redirect,
     page,
-    read_dashboard_form,
     runtime_of,
+    study_access,
     user_of,
 )
-from server.web.rendering import RowId, render
+from server.web.dashboard.wording import describe_step
+from server.web.rendering import RowId
 from server.web.runtime import WebRuntime
 
 router = APIRouter(prefix="/dashboard", include_in_schema=False)
@@ -75,15 +71,11 @@ def overview(request: Request) -> Response:
 
 @router.get("/studies/{study_id}")
 def study_page(study_id: RowId, request: Request) -> Response:
-    user = user_of(request)
-    if user is None:
-        return login_redirect()
     runtime = runtime_of(request)
     with runtime.session_factory() as db:
-        study = db.get(Study, study_id)
-        if study is None:
-            return render("message.html", status_code=404, title=TITLE,
-                          heading="No such study", message=f"There is no study {study_id}.")
+        user, study, refused = study_access(request, db, study_id)
+        if refused is not None:
+            return refused
         participants = []
         for participant in db.query(Participant).filter(Participant.study_id == study.id).order_by(Participant.id):
             progress = runs.progress(db, participant)
@@ -93,42 +85,13 @@ def study_page(study_id: RowId, request: Request) -> Response:
                 "id": participant.id, "code": participant.code, "cohort": participant.cohort,
                 "sequence": participant.sequence, "status": participant.status,
                 "done": len(progress.done), "total": progress.total,
-                "next": progress.next_step.key if progress.next_step else "finished",
+                "next": describe_step(progress.next_step),
                 "last_seen": _ago(participant.last_seen_at),
                 "live": snapshot.state if snapshot else None,
                 "connected": bool(snapshot and snapshot.connected),
             })
         return page("dash_study.html", user, study=study, participants=participants,
-                    can_control=user.role in CONTROL_ROLES, links=None)
-
-
-@router.post("/studies/{study_id}/enrol")
-async def enrol(study_id: RowId, request: Request) -> Response:
-    user, refused = control_user(request)
-    if refused is not None:
-        return refused
-    form = await read_dashboard_form(request)
-    runtime = runtime_of(request)
-    try:
-        n = int(form.get("n", "1"))
-    except ValueError:
-        n = 0
-
-    def do() -> Response:
-        with runtime.session_factory() as db:
-            study = db.get(Study, study_id)
-            if study is None:
-                return JSONResponse({"detail": f"no study {study_id}"}, status_code=404)
-            try:
-                created = enrolment.enroll(db, study, n, actor=f"user:{user.username}",
-                                           base_url=runtime.settings.base_url)
-            except (ConflictError, TeleopStudyError) as exc:
-                return render("message.html", status_code=409, title=TITLE,
-                              heading="Cannot enrol", message=str(exc))
-            links = "\n".join(f"{e.participant}\t{e.cohort}\t{e.link}" for e in created)
-        return render("dash_links.html", title=TITLE, user=user, study=study, links=links)
-
-    return await run_in_threadpool(do)
+                    can_control=user.role in CONTROL_ROLES)
 
 
 def _ago(moment: dt.datetime | None) -> str:

@@ -1,9 +1,36 @@
-// Dashboard pages: the live view of a participant's session and the demonstration recorder.
-// Both poll a status URL; the recorder also streams the experimenter's controller.
+// The dashboard's script. On every page: copy buttons (data-copy) and forms that ask first
+// (data-confirm). The live view of a participant's session and the demonstration recorder poll a
+// status URL; the recorder also streams the experimenter's controller.
 import { Controller } from "./controller.js";
 
+async function copy(button) {
+  const value = button.dataset.copy;
+  try {
+    await navigator.clipboard.writeText(value);
+  } catch (err) {
+    // Without the clipboard API (a page not served over https): copy through a selection.
+    const area = document.createElement("textarea");
+    area.value = value;
+    document.body.appendChild(area);
+    area.select();
+    document.execCommand("copy");
+    area.remove();
+  }
+  const label = button.textContent;
+  button.textContent = "Copied";
+  setTimeout(() => { button.textContent = label; }, 1500);
+}
+for (const button of document.querySelectorAll("button[data-copy]")) {
+  button.addEventListener("click", () => copy(button));
+}
+for (const form of document.querySelectorAll("form[data-confirm]")) {
+  form.addEventListener("submit", (event) => {
+    if (!window.confirm(form.dataset.confirm)) event.preventDefault();
+  });
+}
+
 const root = document.getElementById("live") || document.getElementById("demos");
-const statusUrl = root.dataset.statusUrl;
+const statusUrl = root ? root.dataset.statusUrl : null;
 
 function text(value) {
   if (value === null || value === undefined) return "–";
@@ -48,8 +75,10 @@ async function poll() {
     /* the next poll retries */
   }
 }
-setInterval(poll, 250);
-poll();
+if (statusUrl) {
+  setInterval(poll, 250);
+  poll();
+}
 
 async function control(action) {
   const out = document.getElementById("control-result");
@@ -60,10 +89,10 @@ async function control(action) {
 const abort = document.getElementById("abort-button");
 if (abort) abort.addEventListener("click", () => control("abort"));
 const reset = document.getElementById("reset-button");
-if (reset && root.dataset.controlUrl) reset.addEventListener("click", () => control("reset"));
+if (reset) reset.addEventListener("click", () => control("reset"));
 
 // The recorder: stream the experimenter's controller like a participant's.
-if (root.dataset.inputUrl) {
+if (root && root.dataset.inputUrl) {
   const controller = new Controller();
   const viewer = document.getElementById("viewer");
   viewer.addEventListener("load", () => {
