@@ -202,3 +202,14 @@ def test_malformed_requests_get_a_clear_4xx_not_a_server_error(dash):
         **ORIGIN, "content-type": "application/x-www-form-urlencoded"})
     assert response.status_code == 400 and response.json()["detail"] == "the form has more than 200 fields"
     assert client.get("/static/web/dashboard.js").status_code == 404
+
+
+def test_link_management_needs_an_experimenter_and_a_known_participant(dash):
+    client, _app, people = dash
+    login(client, "ana")
+    assert client.post(f"/dashboard/studies/1/participants/{people[1].code}/reissue", headers=ORIGIN).status_code == 403
+    login(client, "erin")
+    assert client.post("/dashboard/studies/1/participants/P9999/withdraw", headers=ORIGIN).status_code == 404
+    response = client.post(f"/dashboard/studies/1/participants/{people[1].code}/delete", headers=ORIGIN)
+    assert response.status_code == 404 and "unknown action &#39;delete&#39;; actions: reissue, withdraw" in response.text
+    assert client.post("/dashboard/studies/1/export", headers={"origin": "https://evil.example"}).status_code == 403

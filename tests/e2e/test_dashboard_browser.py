@@ -79,3 +79,37 @@ def test_enrolment_shows_the_links_once_and_a_reload_enrols_nobody(site, dash, s
     assert page.evaluate("navigator.clipboard.readText()").split("\n") == links
     page.goto(f"{server.url}/dashboard/studies/1")
     assert len(participant_rows(page)) == len(before) + 2
+
+
+def test_download_reissue_and_withdraw_from_the_study_page_with_the_one_login(site, dash, shots):
+    app, server, people = site
+    page = dash
+    page.goto(f"{server.url}/dashboard/studies/1")
+    page.screenshot(path=str(shots / "21_study_page.png"), full_page=True)
+    with page.expect_download() as download:
+        page.click("#download-data")
+    assert download.value.suggested_filename == "web_e2e-export.zip"
+    names = set(zipfile.ZipFile(download.value.path()).namelist())
+    assert {"web_e2e/trials.csv", "web_e2e/surveys.csv", "web_e2e/manifest.json"} <= names
+    # The dashboard's login is the API's: the same cookie reads the API, and exports the same zip.
+    assert page.request.get(f"{server.url}/api/studies").json()[0]["name"] == "web_e2e"
+    api = page.request.post(f"{server.url}/api/studies/web_e2e/export", headers={"origin": server.url})
+    assert api.ok and set(zipfile.ZipFile(io.BytesIO(api.body())).namelist()) == names
+
+    # Reissue: the new link works, the old one no longer does.
+    old = people[0]
+    page.click(f"tr[data-participant={old.code}] button:text('Reissue')")
+    page.wait_for_selector("#links")
+    assert "previous link no longer works" in page.locator("main").inner_text()
+    (new_link,) = LINK.findall(page.locator("#links").inner_text())
+    assert httpx.get(f"{server.url}/p/{old.token}").status_code == 404
+    new_token = new_link.rsplit("/", 1)[1]
+    assert httpx.get(f"{server.url}/p/{new_token}").status_code == 200
+
+    # Withdraw: the row says so and offers nothing more.
+    withdrawn = people[1]
+    page.goto(f"{server.url}/dashboard/studies/1")
+    page.click(f"tr[data-participant={withdrawn.code}] button:text('Withdraw')")
+    page.wait_for_url(f"{server.url}/dashboard/studies/1")
+    row = page.locator(f"tr[data-participant={withdrawn.code}]")
+    assert "withdrawn" in row.inner_text() and row.locator("button").count() == 0
