@@ -15,9 +15,19 @@ import zipfile
 import httpx
 import pytest
 
-from tests.e2e.support import ServerThread, build_app, create_study, free_port, make_settings
+from tests.e2e import support
+from tests.e2e.support import ServerThread, build_app, create_study, free_port, make_settings, wait_until
 # The browser, its pages (with the simulated gamepad) and the screenshot folder are the participant tests'.
-from tests.e2e.test_browser import PROTOCOL, browser, page, pytestmark, shots  # noqa: F401
+from tests.e2e.test_browser import (  # noqa: F401
+    HIDE_VIEWER_SCRIPT,
+    PROTOCOL,
+    browser,
+    page,
+    pytestmark,
+    session_participant,
+    shots,
+    until_js,
+)
 
 PASSWORD = "correct horse battery"
 LINK = re.compile(r"http://127\.0\.0\.1:\d+/p/[A-Za-z0-9_-]{32}")
@@ -113,3 +123,68 @@ def test_download_reissue_and_withdraw_from_the_study_page_with_the_one_login(si
     page.wait_for_url(f"{server.url}/dashboard/studies/1")
     row = page.locator(f"tr[data-participant={withdrawn.code}]")
     assert "withdrawn" in row.inner_text() and row.locator("button").count() == 0
+
+
+def test_a_failed_login_keeps_the_username(site, page):
+    _app, server, _people = site
+    page.goto(f"{server.url}/dashboard/login")
+    page.fill("#username", "erin")
+    page.fill("#password", "not the password")
+    page.click("#login-submit")
+    page.wait_for_selector("text=Wrong username or password.")
+    assert page.input_value("#username") == "erin"
+    assert page.input_value("#password") == ""
+
+
+def test_saving_no_episodes_stays_in_the_dashboard_with_a_message(site, dash):
+    _app, server, _people = site
+    page = dash
+    page.add_init_script(HIDE_VIEWER_SCRIPT)
+    page.goto(f"{server.url}/dashboard/demos")
+    page.click("#demo-start")
+    page.wait_for_selector("#demo-save")
+    try:
+        page.click("#demo-save")
+        page.wait_for_selector("#demo-error")
+        assert page.url == f"{server.url}/dashboard/demos/save"
+        assert "Nothing saved: no episodes recorded yet." in page.locator("#demo-error").inner_text()
+        assert page.locator("#demo-stop").is_visible()  # still the recorder page, not an error page
+    finally:
+        page.click("#demo-stop")
+        page.wait_for_selector("#demo-start")
+
+
+def test_the_monitor_refreshes_and_the_live_view_reads_as_words(site, dash, shots):
+    app, server, people = site
+    page = dash
+    person = people[2]
+    page.add_init_script(HIDE_VIEWER_SCRIPT)
+    page.goto(f"{server.url}/dashboard")
+    assert "Nobody is on a trial page right now." in page.locator("#sessions").inner_text()
+    support.complete_page_steps(server.url, person.token)
+    participant_ws = support.drive_trial(server.url, person.token, seconds=0.2, finish=False)
+    participant_id = session_participant(app, person)
+    try:
+        # The monitor shows the new session without a reload.
+        until_js(page, "document.querySelector('#live tbody tr').textContent.includes('running')", timeout_s=15)
+        row = page.locator("#live tbody tr").first.inner_text()
+        assert "Practice trial 1 · Practice blocks" in row and "practice.1" not in row
+        assert re.search(r"\b\d+ s\b", row)
+        page.click(f"#live a[href='/dashboard/live/{participant_id}']")
+        until_js(page, "document.querySelector('#status dd[data-key=state]').textContent === 'running'")
+        assert page.locator("h1").inner_text().endswith("· live view")
+        assert "Practice trial 1" in page.locator("#status dd[data-key=step]").inner_text()
+        assert re.fullmatch(r"\d+ s", page.locator("#status dd[data-key=time_left_s]").inner_text())
+        assert page.locator("#status dd[data-key=task]").inner_text() == "Practice blocks"
+        until_js(page, "document.querySelector('#loop dd[data-key=real_time_factor]').textContent.endsWith('real time')")
+        assert page.is_enabled("#abort-button") and page.is_enabled("#reset-button")
+        page.screenshot(path=str(shots / "22_live_view.png"), full_page=True)
+        page.click("#abort-button")
+        until_js(page, "document.querySelector('#status dd[data-key=state]').textContent === 'ended'")
+        until_js(page, "document.getElementById('abort-button').disabled")
+        assert page.is_disabled("#reset-button")
+        text = page.locator("main").inner_text()
+        assert "practice.1" not in text and not re.search(r"\d\.\d{3}", text)
+    finally:
+        participant_ws.close()
+        app.state.web.manager.destroy(f"participant:{participant_id}")

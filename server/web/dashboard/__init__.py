@@ -12,8 +12,8 @@ experimenters enrol, abort, reset or record. One module per concern:
   a study's participants with their progress;
 * :mod:`.participants`: enrolment, the new links (shown once, with a copy button), reissuing and
   withdrawing, and the data download;
-* :mod:`.live`: ``/dashboard/live/<participant id>`` shows a running session read-only: the same
-  scene (its own viewer connection, which sends nothing back), the HUD state with the real
+* :mod:`.live`: ``/dashboard/live/<participant id>`` watches a running session: the same scene
+  (its own viewer connection, which sends nothing back), the HUD state with the real
   condition, the participant's latest input, and buttons to abort the trial or reset the scene;
 * :mod:`.demos`: ``/dashboard/demos`` drives a task with ``cartesian_ms`` in the browser (through the
   same input pump as a participant, :mod:`server.web.input_pump`) and saves the episodes with

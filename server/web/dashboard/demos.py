@@ -12,6 +12,7 @@ from server.live.proxy import relay_viewer
 from server.live.recording import DemoRecorder
 from server.live.trial import LiveSessionError
 from server.sim.tasks import task_names
+from server.storage.tables import User
 from server.web.dashboard.access import (
     CONTROL_ROLES,
     control_user,
@@ -39,9 +40,13 @@ def demos_page(request: Request) -> Response:
     user = user_of(request)
     if user is None:
         return login_redirect()
-    recorder = _demo(request)
-    return page("dash_demos.html", user, tasks=task_names(), recorder=recorder, saved=request.query_params.get("saved"),
-                can_control=user.role in CONTROL_ROLES)
+    return _demos_page(request, user, saved=request.query_params.get("saved"))
+
+
+def _demos_page(request: Request, user: User, *, saved: str | None = None, error: str | None = None,
+                status_code: int = 200) -> Response:
+    return page("dash_demos.html", user, status_code=status_code, tasks=task_names(), recorder=_demo(request),
+                saved=saved, error=error, can_control=user.role in CONTROL_ROLES)
 
 
 @router.post("/demos/start")
@@ -73,11 +78,12 @@ async def demos_save(request: Request) -> Response:
         return refused
     recorder = _demo(request)
     if recorder is None:
-        return JSONResponse({"detail": "start a demonstration run first"}, status_code=409)
+        return _demos_page(request, user, error="Start a demonstration run first.", status_code=409)
     try:
         out = await run_in_threadpool(recorder.save, runtime_of(request).settings.data_dir)
     except LiveSessionError as exc:
-        return JSONResponse({"detail": str(exc)}, status_code=409)
+        return _demos_page(request, user, error=f"Nothing saved: {exc}. Drive at least one episode to its end "
+                                                 "(success, the time limit, or Start again) first.", status_code=409)
     recorder.episodes = []
     return RedirectResponse(f"/dashboard/demos?saved={out}", status_code=303)
 

@@ -1,4 +1,5 @@
-"""The dashboard's live view of a participant's session (read-only scene, status, abort and reset)."""
+"""The dashboard's live view of a participant's session: a scene that only watches, the status, and
+Abort and Reset, which act on a running trial only."""
 
 from __future__ import annotations
 
@@ -11,6 +12,7 @@ from starlette.concurrency import run_in_threadpool
 from server.live.contract import SessionHandle
 from server.live.proxy import relay_viewer
 from server.live.trial import LiveSessionError
+from server.services.enrolment import plan_of
 from server.storage.tables import Participant
 from server.web.dashboard.access import (
     CONTROL_ROLES,
@@ -22,6 +24,7 @@ from server.web.dashboard.access import (
     same_origin,
     user_of,
 )
+from server.web.dashboard.wording import describe_key
 from server.web.rendering import RowId, render, viewer_response
 
 router = APIRouter(prefix="/dashboard", include_in_schema=False)
@@ -85,7 +88,11 @@ def live_status(participant_id: RowId, request: Request) -> Response:
     session = _live_session(request, participant_id)
     if session is None:
         return JSONResponse({"state": "offline"})
-    return JSONResponse(session_status(session), headers={"Cache-Control": "no-store"})
+    status = session_status(session)
+    with runtime_of(request).session_factory() as db:
+        participant = db.get(Participant, participant_id)
+        status["step"] = describe_key(plan_of(participant), status.get("key")) if participant is not None else None
+    return JSONResponse(status, headers={"Cache-Control": "no-store"})
 
 
 @router.post("/live/{participant_id}/{action}")
@@ -100,6 +107,8 @@ def live_control(participant_id: RowId, action: str, request: Request) -> Respon
         if action == "abort":
             session.abort_trial()
         elif action == "reset":
+            if not session.snapshot().running:
+                return JSONResponse({"detail": "no trial is running"}, status_code=409)
             session.reset_episode()
         else:
             return JSONResponse({"detail": f"unknown action {action!r}; actions: abort, reset"}, status_code=404)

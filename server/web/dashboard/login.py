@@ -19,7 +19,7 @@ router = APIRouter(prefix="/dashboard", include_in_schema=False)
 
 @router.get("/login")
 def login_page(request: Request) -> Response:
-    return render("dash_login.html", title=TITLE, error=None)
+    return render("dash_login.html", title=TITLE, error=None, username="")
 
 
 @router.post("/login")
@@ -45,11 +45,13 @@ async def login(request: Request) -> Response:
             return token
 
     token = await run_in_threadpool(attempt)
+    username = form.get("username", "")
     if isinstance(token, TooManyAttemptsError):
-        return render("dash_login.html", status_code=429, title=TITLE,
+        return render("dash_login.html", status_code=429, title=TITLE, username=username,
                       error=f"Too many failed logins; try again in {math.ceil(token.retry_after_s / 60)} minute(s).")
     if token is None:
-        return render("dash_login.html", status_code=401, title=TITLE, error="Wrong username or password.")
+        return render("dash_login.html", status_code=401, title=TITLE, username=username,
+                      error="Wrong username or password.")
     response = RedirectResponse("/dashboard", status_code=303)
     response.set_cookie(
         SESSION_COOKIE, token, httponly=True, samesite="strict", path="/",

@@ -6,9 +6,10 @@ import datetime as dt
 from typing import Any
 
 from fastapi import APIRouter, Request
-from fastapi.responses import Response
+from fastapi.responses import JSONResponse, Response
 
 from server.services import runs, studies
+from server.services.enrolment import plan_of
 from server.storage.tables import Participant
 from server.web.dashboard.access import (
     CONTROL_ROLES,
@@ -18,8 +19,8 @@ from server.web.dashboard.access import (
     study_access,
     user_of,
 )
-from server.web.dashboard.wording import describe_step
-from server.web.rendering import RowId
+from server.web.dashboard.wording import describe_key, describe_step, seconds
+from server.web.rendering import RowId, render
 from server.web.runtime import WebRuntime
 
 router = APIRouter(prefix="/dashboard", include_in_schema=False)
@@ -38,10 +39,10 @@ def _live_rows(runtime: WebRuntime, db) -> list[dict[str, Any]]:
             "code": participant.code,
             "simulated": bool(participant.simulated),
             "study": participant.study.name,
-            "step": snapshot.key,
+            "step": describe_key(plan_of(participant), snapshot.key),
             "state": snapshot.state,
             "connected": snapshot.connected,
-            "time_left_s": snapshot.time_left_s,
+            "time_left": seconds(snapshot.time_left_s),
             "label": snapshot.label,
             "map": spec.map if spec else None,
         })
@@ -64,9 +65,22 @@ def overview(request: Request) -> Response:
                 "completed": sum(1 for p in participants if p.status == "completed"),
                 "active": sum(1 for p in participants if p.status == "active"),
             })
-        live = _live_rows(runtime, db)
-    return page("dash_overview.html", user, studies=rows, live=live,
-                capacity=runtime.manager.max_sessions, in_use=len(runtime.manager))
+        sessions = _sessions(runtime, db)
+    return page("dash_overview.html", user, studies=rows, **sessions)
+
+
+def _sessions(runtime: WebRuntime, db) -> dict[str, Any]:
+    return {"live": _live_rows(runtime, db), "capacity": runtime.manager.max_sessions, "in_use": len(runtime.manager)}
+
+
+@router.get("/sessions")
+def sessions_monitor(request: Request) -> Response:
+    """The live sessions table alone: the overview's monitor reloads it every few seconds."""
+    if user_of(request) is None:
+        return JSONResponse({"detail": "log in first"}, status_code=401)
+    runtime = runtime_of(request)
+    with runtime.session_factory() as db:
+        return render("dash_sessions.html", **_sessions(runtime, db))
 
 
 @router.get("/studies/{study_id}")

@@ -3,7 +3,8 @@
 from __future__ import annotations
 
 from server.protocols import get_instrument
-from server.protocols.plan import Step
+from server.kernel.errors import UnknownNameError
+from server.protocols.plan import ParticipantPlan, Step
 from server.web.rendering import pretty
 
 PAGE_STEPS = {"consent": "Consent", "instructions": "Instructions"}
@@ -31,3 +32,13 @@ def seconds(value: float | None) -> str:
         return "–"
     whole = max(0, round(value))
     return f"{whole} s" if whole < 60 else f"{whole // 60} min {whole % 60:02d} s"
+
+
+def describe_key(plan: ParticipantPlan, key: str | None) -> str:
+    """The step ``key`` of ``plan`` in words (``–`` for no key, the key itself if the plan has none)."""
+    if key is None:
+        return "–"
+    try:
+        return describe_step(plan.step(key))
+    except UnknownNameError:
+        return key

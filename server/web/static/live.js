@@ -29,14 +29,38 @@ for (const form of document.querySelectorAll("form[data-confirm]")) {
   });
 }
 
+// The overview's sessions monitor reloads its table.
+const SESSIONS_REFRESH_MS = 3000;
+async function refreshSessions() {
+  const section = document.getElementById("sessions");
+  try {
+    const response = await fetch(section.dataset.refreshUrl, { cache: "no-store", credentials: "same-origin" });
+    if (response.ok) section.outerHTML = await response.text();
+  } catch (err) {
+    /* the next refresh retries */
+  }
+}
+if (document.getElementById("sessions")) setInterval(refreshSessions, SESSIONS_REFRESH_MS);
+
 const root = document.getElementById("live") || document.getElementById("demos");
 const statusUrl = root ? root.dataset.statusUrl : null;
 
 function text(value) {
   if (value === null || value === undefined) return "–";
-  if (typeof value === "number") return Number.isInteger(value) ? String(value) : value.toFixed(3);
+  if (typeof value === "number") return Number.isInteger(value) ? String(value) : value.toFixed(2);
   if (typeof value === "boolean") return value ? "yes" : "no";
   return String(value);
+}
+
+// pick_place → "Pick place" (the names of tasks and subtasks as the experimenter reads them).
+function words(name) {
+  if (!name) return "–";
+  const spaced = String(name).replace(/_/g, " ");
+  return spaced.charAt(0).toUpperCase() + spaced.slice(1);
+}
+
+function seconds(value) {
+  return value === null || value === undefined ? "–" : `${Math.max(0, Math.round(value))} s`;
 }
 
 function fill(listId, values) {
@@ -52,10 +76,10 @@ async function poll() {
   try {
     const response = await fetch(statusUrl, { cache: "no-store", credentials: "same-origin" });
     const s = await response.json();
-    const subtasks = (s.subtasks || []).map((t) => `${t.name}${t.done ? " ✓" : ""}`).join(", ");
+    const subtasks = (s.subtasks || []).map((t) => `${words(t.name)}${t.done ? " ✓" : ""}`).join(", ");
     fill("status", {
-      state: text(s.state), key: text(s.key), label: text(s.label), map: text(s.map), task: text(s.task),
-      time_left_s: text(s.time_left_s), mode_label: text(s.mode_label), subtasks: subtasks || "–",
+      state: text(s.state), step: text(s.step), label: text(s.label), map: text(s.map), task: words(s.task),
+      time_left_s: seconds(s.time_left_s), mode_label: text(s.mode_label), subtasks: subtasks || "–",
       connected: text(s.connected), episodes: text(s.episodes), successful: text(s.successful),
       discarded: text(s.discarded),
     });
@@ -68,9 +92,13 @@ async function poll() {
     });
     const l = s.loop || {};
     fill("loop", {
-      real_time_factor: text(l.real_time_factor), missed: text(l.missed),
+      real_time_factor: l.real_time_factor === null || l.real_time_factor === undefined
+        ? "–" : `${(l.real_time_factor * 100).toFixed(0)} % of real time`,
+      missed: text(l.missed),
       stream_ms: l.stream_ms === null || l.stream_ms === undefined ? "–" : `${l.stream_ms.toFixed(2)} ms`,
     });
+    // Abort and Reset act on a running trial only.
+    for (const button of document.querySelectorAll("[data-while-running]")) button.disabled = s.state !== "running";
   } catch (err) {
     /* the next poll retries */
   }
