@@ -52,3 +52,13 @@ def test_an_input_implements_every_member_of_the_session_input(make):
 def test_the_idle_snapshot_keeps_its_wire_form():
     assert IDLE.to_json() == {"state": "idle"}
     assert SessionSnapshot(state="idle", connected=False).to_json() == {"state": "idle", "connected": False}
+
+
+@pytest.mark.parametrize("implementation", IMPLEMENTATIONS, ids=lambda c: c.__name__)
+def test_input_to_a_stopped_session_goes_nowhere_without_an_error(implementation):
+    """A finished participant's session is stopped while their page may still send input."""
+    from server.live.input import Command
+
+    instance = implementation("contract", stream=False)  # never started: what a stopped one looks like
+    instance.input.submit(Command(axes=(0.5, 0.0)), received_at=1.0)
+    assert instance.input.sample(now=1.05).axes[0] == 0.5

@@ -141,8 +141,11 @@ class RemoteInput:
     def submit(self, command: Command, *, received_at: float | None = None) -> None:
         now = time.monotonic() if received_at is None else received_at
         self._latest, self._received_at = command, now
-        self._owner._send(("input", command.axes, command.gripper, bool(command.mode), bool(command.reset),
-                           bool(command.start), now))
+        try:
+            self._owner._send(("input", command.axes, command.gripper, bool(command.mode), bool(command.reset),
+                               bool(command.start), now))
+        except LiveSessionError:
+            pass  # the session was stopped (its participant finished): the input goes nowhere, as in a thread
 
     def clear(self) -> None:
         self._latest, self._received_at = Command(gripper=self._latest.gripper), None

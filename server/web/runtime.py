@@ -11,6 +11,8 @@ from __future__ import annotations
 
 import asyncio
 import logging
+import threading
+import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -25,9 +27,14 @@ from server.live.recording import DemoRecorder
 from server.live.trial import TrialResult
 from server.web.issued_links import IssuedLinks
 from server.services import participation, runs
+from server.services.enrolment import plan_of
 from server.storage.tables import Participant
 
 log = logging.getLogger(__name__)
+
+
+#: How long the release of a finished participant's session waits for the "saved" confirmation, in [s].
+RELEASE_WAIT_S = 10.0
 
 
 def participant_session_key(participant_id: int) -> str:
@@ -171,8 +178,44 @@ class WebRuntime:
             if binding is not None:
                 binding.trial_id = None
             participation.store_result(self.session_factory, trial_id, result)
+            if binding is not None and not result.interrupted and not self._trials_left(participant_id):
+                # The last trial is stored: free the slot once the participant's page says "saved".
+                threading.Thread(
+                    target=self._release_when_saved, args=(binding, result.number),
+                    name=f"release-{participant_id}", daemon=True,
+                ).start()
 
         return store
+
+    def _trials_left(self, participant_id: int) -> bool:
+        with self.session_factory() as db:
+            participant = db.get(Participant, participant_id)
+            done = set(runs.progress(db, participant).done)
+            return any(step.kind == "trial" and step.key not in done for step in plan_of(participant).steps)
+
+    def _release_when_saved(self, binding: ParticipantBinding, number: int) -> None:
+        """Destroy ``binding``'s session once its snapshot shows result ``number`` saved (the session
+        confirms delivery after ``on_trial_end`` returns), or after :data:`RELEASE_WAIT_S` at most."""
+        deadline = time.monotonic() + RELEASE_WAIT_S
+        while time.monotonic() < deadline:
+            end = binding.session.snapshot().last_end
+            if end is not None and end.number == number and (end.saved or end.error):
+                break
+            time.sleep(0.02)
+        self.release(binding.participant_id, binding.session)
+
+    def release(self, participant_id: int, session: SessionHandle | None = None) -> None:
+        """Free a participant's live-session slot (only ``session``'s, when given). A browser still
+        on the trial page keeps the last state it was sent; its input goes nowhere."""
+        key = participant_session_key(participant_id)
+        current = self.manager.get(key)
+        if current is None or (session is not None and current is not session):
+            return
+        self.manager.destroy(key)
+        binding = self.bindings.get(participant_id)
+        if binding is not None and binding.session is current:
+            self.bindings.pop(participant_id, None)
+        log.info("freed the live-session slot of participant %s", participant_id)
 
     # ---------------------------------------------------------------------------------------------
 

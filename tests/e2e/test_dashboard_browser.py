@@ -188,3 +188,41 @@ def test_the_monitor_refreshes_and_the_live_view_reads_as_words(site, dash, shot
     finally:
         participant_ws.close()
         app.state.web.manager.destroy(f"participant:{participant_id}")
+
+
+def progress_of(app, person) -> tuple[str | None, int]:
+    """The kind of the participant's next step (None: finished) and how many trials they have left."""
+    from server.services import runs
+    from server.services.enrolment import participant_by_token, plan_of
+
+    with app.state.session_factory() as db:
+        participant = participant_by_token(db, person.token)
+        progress = runs.progress(db, participant)
+        left = sum(s.kind == "trial" and s.key not in progress.done for s in plan_of(participant).steps)
+        return (None if progress.next_step is None else progress.next_step.kind), left
+
+
+def test_a_finished_participant_frees_the_only_slot_at_once(site, dash, shots):
+    """One slot: once participant 1's last trial is saved, participant 2 gets it (no ``ended · offline``)."""
+    app, server, people = site
+    page = dash
+    first, second = people[3], people[2]
+    support.complete_page_steps(server.url, first.token)
+    while (kind := progress_of(app, first)[0]) is not None:
+        if kind == "trial":
+            support.drive_trial(server.url, first.token, seconds=0.2)  # returns once the result is saved
+            if progress_of(app, first)[1] > 0:
+                assert len(app.state.live) == 1  # a participant with trials to come keeps the session
+        else:
+            support.answer_survey(server.url, first.token)
+        if progress_of(app, first)[1] == 0:
+            wait_until(lambda: len(app.state.live) == 0, timeout_s=3, message="the finished participant's slot")
+    page.goto(f"{server.url}/dashboard")
+    assert "(0 of 1 slots in use)" in page.locator("#sessions h2").inner_text()
+    assert "offline" not in page.locator("#sessions").inner_text()
+    ws = support.drive_trial(server.url, second.token, seconds=0.2, finish=False)
+    try:
+        until_js(page, "document.querySelector('#sessions h2').textContent.includes('1 of 1 slots')", timeout_s=15)
+        page.screenshot(path=str(shots / "23_slot_reused.png"), full_page=True)
+    finally:
+        ws.close()

@@ -100,6 +100,7 @@ def participant_action(study_id: RowId, code: str, action: str, request: Request
             return _refusal("No such participant", exc, 404)
         if action == "withdraw":
             enrolment.withdraw(db, participant, actor=actor_of(user))
+            runtime.release(participant.id)  # a withdrawn participant holds no live-session slot
             return RedirectResponse(f"/dashboard/studies/{study.id}", status_code=303)
         link = enrolment.reissue_link(db, participant, actor=actor_of(user), base_url=runtime.settings.base_url)
         return _show_links(request, user, study, [IssuedLink(participant.code, participant.cohort, link)],
