@@ -16,6 +16,7 @@ from sqlalchemy import select
 
 from server.services import enrolment, runs
 from server.services.export import SURVEY_COLUMNS, TRIAL_COLUMNS, export_study
+from server.storage.migrate import head_revision
 from server.storage.tables import AuditEntry
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -210,10 +211,11 @@ def test_command_line_from_empty_database_to_export(tmp_path):
     url = f"sqlite:///{tmp_path / 'cli.db'}"
     refused = run_cli("enroll", "demo", "--n", "1", "--db", url, cwd=tmp_path)
     assert refused.returncode == 2
-    assert f"is at schema revision (none), not 0003; run: teleop-study db upgrade --db {url}" in refused.stderr
+    head = head_revision()
+    assert f"is at schema revision (none), not {head}; run: teleop-study db upgrade --db {url}" in refused.stderr
 
     upgraded = run_cli("db", "upgrade", "--db", url, cwd=tmp_path)
-    assert upgraded.returncode == 0 and upgraded.stdout.strip() == f"database {url} is at revision 0003 (head)"
+    assert upgraded.returncode == 0 and upgraded.stdout.strip() == f"database {url} is at revision {head} (head)"
 
     user = run_cli("user", "create", "--db", url, "--username", "boss", "--role", "admin", cwd=tmp_path)
     assert user.returncode == 0 and "created admin account 'boss'" in user.stdout

@@ -140,6 +140,8 @@ class ParticipantPublic(Public):
     next_step: str | None
     created_at: dt.datetime
     last_seen_at: dt.datetime | None
+    #: An experimenter's test run (``T001``, ...), not a participant of the study's data.
+    test_run: bool = False
 
 
 class LinkPublic(Public):

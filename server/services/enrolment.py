@@ -108,13 +108,7 @@ def enroll(
             )
             db.add(participant)
             db.flush()
-            for block in plan.blocks:
-                db.add(
-                    Block(
-                        participant_id=participant.id, position=block.position, block_key=block.block_id,
-                        task=block.task, robot=block.robot, condition_order=list(block.conditions),
-                    )
-                )
+            _add_blocks(db, participant, plan)
             next_slot[cohort] = slot + 1
             previous = counts.get(cohort, CohortCount())
             counts[cohort] = CohortCount(previous.completed, previous.allocated + 1)
@@ -130,15 +124,55 @@ def enroll(
     return created
 
 
+def enroll_test_run(db: Session, study: Study, *, actor: str, base_url: str) -> Enrolment:
+    """A test run for an experimenter: a participant on the plan the next real participant would
+    get, who takes no allocation slot and no participant code (``T001``, ``T002``, ... apart from
+    ``P0001``, ...), so the study's counterbalancing goes on as if it never happened, and whom
+    exports leave out by default. Allowed whatever the study's enrolment state, to try a protocol
+    before opening it."""
+    with committing(db):
+        study = lock_study(db, study.id)
+        version = latest_version(db, study)
+        protocol = version_protocol(version)
+        cohort = choose_cohort(protocol, cohort_counts(db, study))
+        plan = build_plan(protocol, cohort, _next_slots(db, study).get(cohort, 0), study.seed)
+        earlier = db.scalar(
+            select(func.count(Participant.id)).where(Participant.study_id == study.id, Participant.test_run.is_(True))
+        )
+        token = new_participant_token()
+        participant = Participant(
+            study_id=study.id, protocol_version_id=version.id, code=f"T{earlier + 1:03d}",
+            token_hash=token_digest(token), cohort=cohort, slot=-(earlier + 1),  # below every real slot
+            sequence=plan.sequence, plan=plan.model_dump(mode="json"), status="enrolled", test_run=True,
+        )
+        db.add(participant)
+        db.flush()
+        _add_blocks(db, participant, plan)
+        audit.record(db, actor=actor, action="study.test_run", study_id=study.id, participant=participant.code,
+                     cohort=cohort, sequence=plan.sequence, protocol_version=version.version)
+    return Enrolment(participant.code, token, participant_link(base_url, token), cohort, plan.sequence, participant.slot)
+
+
+def _add_blocks(db: Session, participant: Participant, plan: ParticipantPlan) -> None:
+    for block in plan.blocks:
+        db.add(
+            Block(
+                participant_id=participant.id, position=block.position, block_key=block.block_id,
+                task=block.task, robot=block.robot, condition_order=list(block.conditions),
+            )
+        )
+
+
 def cohort_counts(db: Session, study: Study) -> dict[str, CohortCount]:
-    """Each cohort's allocated and completed participants (cohorts without any are absent)."""
+    """Each cohort's allocated and completed participants (cohorts without any are absent; test runs
+    never count)."""
     rows = db.execute(
         select(
             Participant.cohort,
             func.count(Participant.id),
             func.count(Participant.id).filter(Participant.status == "completed"),
         )
-        .where(Participant.study_id == study.id)
+        .where(Participant.study_id == study.id, Participant.test_run.is_(False))
         .group_by(Participant.cohort)
     ).all()
     return {cohort: CohortCount(completed=int(done), allocated=int(total)) for cohort, total, done in rows}
@@ -146,7 +180,9 @@ def cohort_counts(db: Session, study: Study) -> dict[str, CohortCount]:
 
 def _next_slots(db: Session, study: Study) -> dict[str, int]:
     rows = db.execute(
-        select(Participant.cohort, func.max(Participant.slot)).where(Participant.study_id == study.id).group_by(Participant.cohort)
+        select(Participant.cohort, func.max(Participant.slot))
+        .where(Participant.study_id == study.id, Participant.test_run.is_(False))
+        .group_by(Participant.cohort)
     ).all()
     return {cohort: int(top) + 1 for cohort, top in rows}
 

@@ -17,7 +17,7 @@
 
 Participants appear only under their pseudonymous codes (``P0001``); link tokens, identities
 (``participant_identities``), wall-clock times and accounts are never exported. Withdrawn
-participants are left out. Per-mode times and smoothness are computed here from the tick logs by
+participants are left out, and so are the experimenters' test runs unless ``include_test_runs``. Per-mode times and smoothness are computed here from the tick logs by
 :func:`analysis.metrics.trial_metrics_from_ticks`; resets and mode switches are counted from the
 events.
 """
@@ -111,6 +111,8 @@ class ExportSummary:
         ticks: Rows of ``ticks.parquet``.
         participants: Participants exported.
         withdrawn_excluded: Withdrawn participants left out.
+        test_runs: Codes of the experimenters' test runs exported (only when asked for).
+        test_runs_excluded: Test runs left out.
     """
 
     out_dir: Path
@@ -120,6 +122,8 @@ class ExportSummary:
     ticks: int = 0
     participants: int = 0
     withdrawn_excluded: int = 0
+    test_runs: list[str] = field(default_factory=list)
+    test_runs_excluded: int = 0
 
 
 @dataclass(frozen=True)
@@ -144,13 +148,13 @@ def _plan_order(participant: Participant) -> dict[str, int]:
     return {step["key"]: index for index, step in enumerate(participant.plan.get("steps", []))}
 
 
-def export_zip(db: Session, study: Study, *, actor: str) -> Path:
-    """Export the study and zip it as ``<study>-export.zip`` (one folder ``<study>/`` inside) in a
+def export_zip(db: Session, study: Study, *, actor: str, include_test_runs: bool = False) -> Path:
+    """Export the study (see :func:`export_study`) and zip it as ``<study>-export.zip`` (one folder ``<study>/`` inside) in a
     new temporary directory; returns the zip's path. The caller removes ``path.parent``."""
     workdir = Path(tempfile.mkdtemp(prefix="teleop-export-"))
     try:
         out = workdir / study.name
-        export_study(db, study, out, actor=actor)
+        export_study(db, study, out, actor=actor, include_test_runs=include_test_runs)
         archive = workdir / f"{study.name}-export.zip"
         with zipfile.ZipFile(archive, "w", compression=zipfile.ZIP_DEFLATED) as zipped:
             for path in sorted(out.iterdir()):
@@ -161,16 +165,24 @@ def export_zip(db: Session, study: Study, *, actor: str) -> Path:
     return archive
 
 
-def export_study(db: Session, study: Study, out_dir: str | Path, *, actor: str) -> ExportSummary:
+def export_study(
+    db: Session, study: Study, out_dir: str | Path, *, actor: str, include_test_runs: bool = False
+) -> ExportSummary:
     """Write the study's de-identified export to ``out_dir`` (created; existing export files are
-    replaced) and record the export in the audit log."""
+    replaced) and record the export in the audit log.
+
+    Args:
+        include_test_runs: Also export the experimenters' test runs (participants ``T001``, ...;
+            the manifest lists them under ``test_runs``). By default they are left out.
+    """
     out = Path(out_dir)
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise ExportError(f"cannot create export directory {str(out)!r}: {exc.strerror or exc}") from None
     with committing(db):
-        audit.record(db, actor=actor, action="study.export", study_id=study.id, out_dir=str(out.resolve()))
+        audit.record(db, actor=actor, action="study.export", study_id=study.id, out_dir=str(out.resolve()),
+                     include_test_runs=include_test_runs)
     # Read everything from one snapshot, without holding SQLite's write lock (live sessions go on).
     begin_read_snapshot(db)
 
@@ -180,6 +192,11 @@ def export_study(db: Session, study: Study, out_dir: str | Path, *, actor: str) 
     )
     summary.withdrawn_excluded = sum(p.status == "withdrawn" for p in participants)
     participants = [p for p in participants if p.status != "withdrawn"]
+    summary.test_runs = [p.code for p in participants if p.test_run]
+    if not include_test_runs:
+        summary.test_runs_excluded = len(summary.test_runs)
+        summary.test_runs = []
+        participants = [p for p in participants if not p.test_run]
     summary.participants = len(participants)
 
     trials = _finished_trials(db, participants)
@@ -247,6 +264,8 @@ def export_study(db: Session, study: Study, out_dir: str | Path, *, actor: str) 
         "protocol_versions": [v.version for v in versions],
         "participants": summary.participants,
         "withdrawn_excluded": summary.withdrawn_excluded,
+        "test_runs": summary.test_runs,
+        "test_runs_excluded": summary.test_runs_excluded,
         "trials": summary.trials,
         "survey_items": summary.survey_items,
         "ticks": summary.ticks,
@@ -416,7 +435,9 @@ def _readme(study: Study, extra_mode_columns: list[str]) -> str:
 {'=' * 60}
 
 De-identified: participants appear only as pseudonymous codes (P0001, ...). No link tokens,
-identities, accounts or wall-clock times are included. Withdrawn participants are left out.
+identities, accounts or wall-clock times are included. Withdrawn participants are left out, and so
+are the experimenters' test runs (T001, ...) unless the export was asked to include them (then
+manifest.json lists them under "test_runs").
 Empty cells are missing values (a metric undefined for the trial, or a mode the map does not have).
 
 trials.csv - one row per finished trial

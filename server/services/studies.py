@@ -189,4 +189,6 @@ def blinding_key(protocol: Protocol) -> list[BlindingEntry]:
 
 
 def participant_count(db: Session, study: Study) -> int:
-    return db.scalar(select(func.count(Participant.id)).where(Participant.study_id == study.id)) or 0
+    """The study's enrolled participants (experimenters' test runs are not participants)."""
+    query = select(func.count(Participant.id)).where(Participant.study_id == study.id, Participant.test_run.is_(False))
+    return db.scalar(query) or 0

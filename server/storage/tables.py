@@ -172,6 +172,9 @@ class Participant(Base):
     status: Mapped[str] = mapped_column(String(16), default="enrolled")
     # A simulated participant (``teleop-study pilot``); everything it produced is marked in exports.
     simulated: Mapped[bool] = mapped_column(Boolean, default=False, server_default=text("false"))
+    # An experimenter's test run of the protocol: it takes no allocation slot and no participant
+    # code, and exports leave it out unless asked to include it.
+    test_run: Mapped[bool] = mapped_column(Boolean, default=False, server_default=text("false"))
     created_at: Mapped[dt.datetime] = mapped_column(Timestamp, default=utcnow)
     started_at: Mapped[dt.datetime | None] = mapped_column(Timestamp)
     completed_at: Mapped[dt.datetime | None] = mapped_column(Timestamp)

@@ -187,19 +187,30 @@ def test_the_monitor_refreshes_and_the_live_view_reads_as_words(site, dash, shot
         assert "practice.1" not in text and not re.search(r"\d\.\d{3}", text)
     finally:
         participant_ws.close()
-        app.state.web.manager.destroy(f"participant:{participant_id}")
+        app.state.web.release(participant_id)
 
 
-def progress_of(app, person) -> tuple[str | None, int]:
+def progress_of(app, token: str) -> tuple[str | None, int]:
     """The kind of the participant's next step (None: finished) and how many trials they have left."""
     from server.services import runs
     from server.services.enrolment import participant_by_token, plan_of
 
     with app.state.session_factory() as db:
-        participant = participant_by_token(db, person.token)
+        participant = participant_by_token(db, token)
         progress = runs.progress(db, participant)
         left = sum(s.kind == "trial" and s.key not in progress.done for s in plan_of(participant).steps)
         return (None if progress.next_step is None else progress.next_step.kind), left
+
+
+def run_to_the_end(app, server, token: str, *, after_trial=lambda trials_left: None) -> None:
+    """Take a participant from consent through every trial and survey, as their pages would."""
+    support.complete_page_steps(server.url, token)
+    while (kind := progress_of(app, token)[0]) is not None:
+        if kind == "trial":
+            support.drive_trial(server.url, token, seconds=0.2)  # returns once the result is saved
+            after_trial(progress_of(app, token)[1])
+        else:
+            support.answer_survey(server.url, token)
 
 
 def test_a_finished_participant_frees_the_only_slot_at_once(site, dash, shots):
@@ -207,16 +218,14 @@ def test_a_finished_participant_frees_the_only_slot_at_once(site, dash, shots):
     app, server, people = site
     page = dash
     first, second = people[3], people[2]
-    support.complete_page_steps(server.url, first.token)
-    while (kind := progress_of(app, first)[0]) is not None:
-        if kind == "trial":
-            support.drive_trial(server.url, first.token, seconds=0.2)  # returns once the result is saved
-            if progress_of(app, first)[1] > 0:
-                assert len(app.state.live) == 1  # a participant with trials to come keeps the session
+
+    def slot_held(trials_left: int) -> None:
+        if trials_left:
+            assert len(app.state.live) == 1  # a participant with trials to come keeps the session
         else:
-            support.answer_survey(server.url, first.token)
-        if progress_of(app, first)[1] == 0:
             wait_until(lambda: len(app.state.live) == 0, timeout_s=3, message="the finished participant's slot")
+
+    run_to_the_end(app, server, first.token, after_trial=slot_held)
     page.goto(f"{server.url}/dashboard")
     assert "(0 of 1 slots in use)" in page.locator("#sessions h2").inner_text()
     assert "offline" not in page.locator("#sessions").inner_text()
@@ -226,3 +235,40 @@ def test_a_finished_participant_frees_the_only_slot_at_once(site, dash, shots):
         page.screenshot(path=str(shots / "23_slot_reused.png"), full_page=True)
     finally:
         ws.close()
+        app.state.web.release(session_participant(app, second))
+
+
+def exported_participants(page, server, *, include_test_runs: bool) -> set[str]:
+    page.goto(f"{server.url}/dashboard/studies/1")
+    if include_test_runs:
+        page.check("#include-test-runs")
+    with page.expect_download() as download:
+        page.click("#download-data")
+    with zipfile.ZipFile(download.value.path()) as zipped:
+        rows = zipped.read("web_e2e/trials.csv").decode().splitlines()[1:]
+    return {row.split(",")[1] for row in rows}
+
+
+def test_an_experimenter_tries_the_protocol_without_landing_in_the_data(site, dash, shots):
+    app, server, _people = site
+    page = dash
+    page.goto(f"{server.url}/dashboard")
+    enrolled = page.locator("#studies tbody tr").first.inner_text()
+    page.goto(f"{server.url}/dashboard/studies/1")
+    with page.expect_popup() as popup_info:
+        page.click("#test-run")
+    popup = popup_info.value
+    popup.wait_for_selector("#agree")
+    assert "This is a test of the study pages." in popup.locator("main").inner_text()
+    token = popup.url.rsplit("/p/", 1)[1]
+    popup.close()
+    run_to_the_end(app, server, token)
+
+    page.goto(f"{server.url}/dashboard/studies/1")
+    row = page.locator("tr[data-participant=T001]")
+    assert "test run" in row.inner_text() and "completed" in row.inner_text()
+    page.screenshot(path=str(shots / "24_study_page_with_test_run.png"), full_page=True)
+    page.goto(f"{server.url}/dashboard")
+    assert page.locator("#studies tbody tr").first.inner_text() == enrolled  # no participant more
+    assert "T001" not in exported_participants(page, server, include_test_runs=False)
+    assert "T001" in exported_participants(page, server, include_test_runs=True)

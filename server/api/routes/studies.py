@@ -139,7 +139,7 @@ def _participant_public(db: Session, participant: Participant) -> ParticipantPub
         participant=participant.code, cohort=participant.cohort, site=participant.site,
         sequence=participant.sequence, status=participant.status, steps_done=len(state.done),
         steps_total=state.total, next_step=state.next_step.key if state.next_step else None,
-        created_at=participant.created_at, last_seen_at=participant.last_seen_at,
+        created_at=participant.created_at, last_seen_at=participant.last_seen_at, test_run=participant.test_run,
     )
 
 
@@ -171,9 +171,12 @@ def get_audit(study_ref: str, user: ExperimenterUser, db: SessionDep) -> list[Au
     response_class=FileResponse,
     responses={200: {"content": {"application/zip": {}}, "description": "the export directory, zipped"}},
 )
-def export(study_ref: str, user: ReaderUser, db: SessionDep, background: BackgroundTasks) -> FileResponse:
-    """The de-identified export (trials.csv, surveys.csv, ticks.parquet, README, ...) as a zip."""
+def export(
+    study_ref: str, user: ReaderUser, db: SessionDep, background: BackgroundTasks, include_test_runs: bool = False
+) -> FileResponse:
+    """The de-identified export (trials.csv, surveys.csv, ticks.parquet, README, ...) as a zip;
+    the experimenters' test runs only with ``include_test_runs=true``."""
     study = studies.get_study(db, study_ref)
-    archive = export_zip(db, study, actor=actor_of(user))
+    archive = export_zip(db, study, actor=actor_of(user), include_test_runs=include_test_runs)
     background.add_task(shutil.rmtree, archive.parent, ignore_errors=True)
     return FileResponse(archive, media_type="application/zip", filename=archive.name)

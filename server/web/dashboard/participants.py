@@ -69,6 +69,22 @@ async def enrol(study_id: RowId, request: Request) -> Response:
     return await run_in_threadpool(do)
 
 
+@router.post("/{study_id}/test-run")
+def test_run(study_id: RowId, request: Request) -> Response:
+    """Start an experimenter's test run and open its participant pages (see
+    :func:`~server.services.enrolment.enroll_test_run`)."""
+    runtime = runtime_of(request)
+    with runtime.session_factory() as db:
+        user, study, refused = study_access(request, db, study_id, control=True)
+        if refused is not None:
+            return refused
+        try:
+            run = enrolment.enroll_test_run(db, study, actor=actor_of(user), base_url=runtime.settings.base_url)
+        except TeleopStudyError as exc:
+            return _refusal("Cannot start a test run", exc)
+    return RedirectResponse(f"/p/{run.token}", status_code=303)
+
+
 @router.get("/{study_id}/links/{batch_id}")
 def issued_links(study_id: RowId, batch_id: str, request: Request) -> Response:
     runtime = runtime_of(request)
@@ -108,14 +124,20 @@ def participant_action(study_id: RowId, code: str, action: str, request: Request
 
 
 @router.post("/{study_id}/export")
-def download_data(study_id: RowId, request: Request, background: BackgroundTasks) -> Response:
-    """The study's de-identified export as a zip (the same as ``POST /api/studies/<ref>/export``)."""
+async def download_data(study_id: RowId, request: Request, background: BackgroundTasks) -> Response:
+    """The study's de-identified export as a zip (the same as ``POST /api/studies/<ref>/export``);
+    the test runs only when the form's ``include_test_runs`` box is ticked."""
     if not same_origin(request):
         return forbidden("cross-origin requests are refused")
-    with runtime_of(request).session_factory() as db:
-        user, study, refused = study_access(request, db, study_id)
-        if refused is not None:
-            return refused
-        archive = export_zip(db, study, actor=actor_of(user))
-    background.add_task(shutil.rmtree, archive.parent, ignore_errors=True)
-    return FileResponse(archive, media_type="application/zip", filename=archive.name)
+    include_test_runs = (await read_dashboard_form(request)).get("include_test_runs") == "yes"
+
+    def do() -> Response:
+        with runtime_of(request).session_factory() as db:
+            user, study, refused = study_access(request, db, study_id)
+            if refused is not None:
+                return refused
+            archive = export_zip(db, study, actor=actor_of(user), include_test_runs=include_test_runs)
+        background.add_task(shutil.rmtree, archive.parent, ignore_errors=True)
+        return FileResponse(archive, media_type="application/zip", filename=archive.name)
+
+    return await run_in_threadpool(do)

@@ -28,7 +28,10 @@ router = APIRouter(prefix="/dashboard", include_in_schema=False)
 
 def _live_rows(runtime: WebRuntime, db) -> list[dict[str, Any]]:
     rows = []
-    for participant_id, binding in list(runtime.bindings.items()):
+    for participant_id in list(runtime.bindings):
+        binding = runtime.binding(participant_id)  # None once the session is gone
+        if binding is None:
+            continue
         snapshot = binding.session.snapshot()
         participant = db.get(Participant, participant_id)
         if participant is None:
@@ -38,6 +41,7 @@ def _live_rows(runtime: WebRuntime, db) -> list[dict[str, Any]]:
             "participant_id": participant_id,
             "code": participant.code,
             "simulated": bool(participant.simulated),
+            "test_run": participant.test_run,
             "study": participant.study.name,
             "step": describe_key(plan_of(participant), snapshot.key),
             "state": snapshot.state,
@@ -58,7 +62,8 @@ def overview(request: Request) -> Response:
     with runtime.session_factory() as db:
         rows = []
         for study in studies.list_studies(db):
-            participants = list(db.query(Participant).filter(Participant.study_id == study.id))
+            participants = list(db.query(Participant).filter(Participant.study_id == study.id,
+                                                             Participant.test_run.is_(False)))
             rows.append({
                 "id": study.id, "name": study.name, "title": study.title, "enrolment": study.enrolment,
                 "participants": len(participants),
@@ -97,6 +102,7 @@ def study_page(study_id: RowId, request: Request) -> Response:
             snapshot = binding.session.snapshot() if binding is not None else None
             participants.append({
                 "id": participant.id, "code": participant.code, "cohort": participant.cohort,
+                "test_run": participant.test_run,
                 "sequence": participant.sequence, "status": participant.status,
                 "done": len(progress.done), "total": progress.total,
                 "next": describe_step(progress.next_step),
