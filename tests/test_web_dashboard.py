@@ -213,3 +213,18 @@ def test_link_management_needs_an_experimenter_and_a_known_participant(dash):
     response = client.post(f"/dashboard/studies/1/participants/{people[1].code}/delete", headers=ORIGIN)
     assert response.status_code == 404 and "unknown action &#39;delete&#39;; actions: reissue, withdraw" in response.text
     assert client.post("/dashboard/studies/1/export", headers={"origin": "https://evil.example"}).status_code == 403
+
+
+def test_participant_routes_pass_the_same_gate_as_study_routes(dash):
+    client, _app, _people = dash
+    client.cookies.clear()
+    for path in ("/dashboard/live/99999", "/dashboard/live/99999/viewer/", "/dashboard/studies/1/links/x"):
+        assert client.get(path, follow_redirects=False).headers["location"] == "/dashboard/login", path
+    login(client, "erin")
+    response = client.get("/dashboard/live/99999")
+    assert response.status_code == 404 and "There is no participant 99999." in response.text
+    assert client.get("/dashboard/live/99999/viewer/").status_code == 404
+    assert client.post("/dashboard/live/99999/abort", headers=ORIGIN).status_code == 404
+    assert client.get("/dashboard/studies/99999").status_code == 404
+    response = client.get("/dashboard/studies/1/links/not-a-batch")
+    assert response.status_code == 404 and "These links are no longer shown" in response.text

@@ -8,7 +8,7 @@ from sqlalchemy.orm import Session
 from starlette.requests import HTTPConnection
 
 from server.api.deps import cookie_user
-from server.storage.tables import Study, User
+from server.storage.tables import Participant, Study, User
 from server.web.rendering import origin_allowed, read_form, render
 from server.web.runtime import WebRuntime
 
@@ -42,7 +42,7 @@ async def read_dashboard_form(request: Request) -> dict[str, str]:
     return await read_form(request, max_bytes=MAX_FORM_BYTES, max_fields=50)
 
 
-def control_user(request: Request) -> tuple[User | None, Response | None]:
+def control_user(request: HTTPConnection) -> tuple[User | None, Response | None]:
     """The logged-in user allowed to change things, or the response refusing the request."""
     if not same_origin(request):
         return None, forbidden("cross-origin requests are refused")
@@ -59,7 +59,7 @@ def page(name: str, user: User, **context) -> Response:
 
 
 def study_access(
-    request: Request, db: Session, study_id: int, *, control: bool = False
+    request: HTTPConnection, db: Session, study_id: int, *, control: bool = False
 ) -> tuple[User | None, Study | None, Response | None]:
     """The one gate of every route that takes a study id: (user, study, None) when the request may
     see (``control``: change) the study, else (None, None, the response refusing it).
@@ -67,15 +67,37 @@ def study_access(
     A page asked for without a login is sent to the login page; a form posted without one is
     answered 401 (see :func:`control_user`).
     """
+    user, refused = _who(request, control)
+    if refused is not None:
+        return None, None, refused
+    return _study_gate(user, db.get(Study, study_id), study_id)
+
+
+def participant_access(
+    request: HTTPConnection, db: Session, participant_id: int, *, control: bool = False
+) -> tuple[User | None, Participant | None, Response | None]:
+    """The gate of every route that takes a participant id: the participant's study passes the same
+    gate as in :func:`study_access`."""
+    user, refused = _who(request, control)
+    if refused is not None:
+        return None, None, refused
+    participant = db.get(Participant, participant_id)
+    if participant is None:
+        return None, None, render("message.html", status_code=404, title=TITLE, heading="No such participant",
+                                  message=f"There is no participant {participant_id}.")
+    _user, _study, refused = _study_gate(user, participant.study, participant.study_id)
+    return (None, None, refused) if refused is not None else (user, participant, None)
+
+
+def _who(request: HTTPConnection, control: bool) -> tuple[User | None, Response | None]:
     if control:
-        user, refused = control_user(request)
-        if refused is not None:
-            return None, None, refused
-    else:
-        user = user_of(request)
-        if user is None:
-            return None, None, login_redirect()
-    study = db.get(Study, study_id)
+        return control_user(request)
+    user = user_of(request)
+    return (user, None) if user is not None else (None, login_redirect())
+
+
+def _study_gate(user: User, study: Study | None, study_id: int) -> tuple[User | None, Study | None, Response | None]:
+    """Whether ``user`` may reach ``study`` (study ``study_id``, None when there is none)."""
     if study is None:
         return None, None, render("message.html", status_code=404, title=TITLE,
                                   heading="No such study", message=f"There is no study {study_id}.")

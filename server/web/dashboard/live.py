@@ -13,19 +13,16 @@ from server.live.contract import SessionHandle
 from server.live.proxy import relay_viewer
 from server.live.trial import LiveSessionError
 from server.services.enrolment import plan_of
-from server.storage.tables import Participant
 from server.web.dashboard.access import (
     CONTROL_ROLES,
-    TITLE,
-    control_user,
-    login_redirect,
     page,
+    participant_access,
     runtime_of,
     same_origin,
     user_of,
 )
 from server.web.dashboard.wording import describe_key
-from server.web.rendering import RowId, render, viewer_response
+from server.web.rendering import RowId, viewer_response
 
 router = APIRouter(prefix="/dashboard", include_in_schema=False)
 
@@ -37,14 +34,10 @@ def _live_session(connection, participant_id: RowId) -> SessionHandle | None:
 
 @router.get("/live/{participant_id}")
 def live_page(participant_id: RowId, request: Request) -> Response:
-    user = user_of(request)
-    if user is None:
-        return login_redirect()
     with runtime_of(request).session_factory() as db:
-        participant = db.get(Participant, participant_id)
-        if participant is None:
-            return render("message.html", status_code=404, title=TITLE,
-                          heading="No such participant", message="")
+        user, participant, refused = participant_access(request, db, participant_id)
+        if refused is not None:
+            return refused
         code, study_name, simulated = participant.code, participant.study.name, bool(participant.simulated)
     return page("dash_live.html", user, participant_id=participant_id, code=code, study=study_name,
                 simulated=simulated,
@@ -85,19 +78,23 @@ def session_status(session: SessionHandle) -> dict[str, Any]:
 def live_status(participant_id: RowId, request: Request) -> Response:
     if user_of(request) is None:
         return JSONResponse({"detail": "log in first"}, status_code=401)
+    with runtime_of(request).session_factory() as db:
+        _user, participant, refused = participant_access(request, db, participant_id)
+        if refused is not None:
+            return refused
+        plan = plan_of(participant)
     session = _live_session(request, participant_id)
     if session is None:
         return JSONResponse({"state": "offline"})
     status = session_status(session)
-    with runtime_of(request).session_factory() as db:
-        participant = db.get(Participant, participant_id)
-        status["step"] = describe_key(plan_of(participant), status.get("key")) if participant is not None else None
+    status["step"] = describe_key(plan, status.get("key"))
     return JSONResponse(status, headers={"Cache-Control": "no-store"})
 
 
 @router.post("/live/{participant_id}/{action}")
 def live_control(participant_id: RowId, action: str, request: Request) -> Response:
-    _user_row, refused = control_user(request)
+    with runtime_of(request).session_factory() as db:
+        _user, _participant, refused = participant_access(request, db, participant_id, control=True)
     if refused is not None:
         return refused
     session = _live_session(request, participant_id)
@@ -119,9 +116,9 @@ def live_control(participant_id: RowId, action: str, request: Request) -> Respon
 
 @router.get("/live/{participant_id}/viewer/")
 def live_viewer_page(participant_id: RowId, request: Request) -> Response:
-    if user_of(request) is None:
-        return login_redirect()
-    return viewer_response(request)
+    with runtime_of(request).session_factory() as db:
+        _user, _participant, refused = participant_access(request, db, participant_id)
+    return refused if refused is not None else viewer_response(request)
 
 
 @router.websocket("/live/{participant_id}/viewer")
@@ -129,9 +126,14 @@ async def live_viewer_socket(websocket: WebSocket, participant_id: RowId) -> Non
     if not same_origin(websocket):
         await websocket.close(code=1008)
         return
-    user = await run_in_threadpool(user_of, websocket)
+    allowed = await run_in_threadpool(_may_watch, websocket, participant_id)
     session = _live_session(websocket, participant_id)
-    if user is None or session is None or session.viewer_port is None:
+    if not allowed or session is None or session.viewer_port is None:
         await websocket.close(code=1008)
         return
     await relay_viewer(websocket, session.viewer_port)
+
+
+def _may_watch(websocket: WebSocket, participant_id: int) -> bool:
+    with runtime_of(websocket).session_factory() as db:
+        return participant_access(websocket, db, participant_id)[2] is None
