@@ -228,3 +228,26 @@ def test_participant_routes_pass_the_same_gate_as_study_routes(dash):
     assert client.get("/dashboard/studies/99999").status_code == 404
     response = client.get("/dashboard/studies/1/links/not-a-batch")
     assert response.status_code == 404 and "These links are no longer shown" in response.text
+
+
+def test_the_api_export_includes_test_runs_only_when_asked(dash):
+    import io
+    import zipfile
+
+    from server.services import enrolment
+    from server.storage.tables import Study
+
+    client, app, _people = dash
+    with app.state.session_factory() as db:
+        run = enrolment.enroll_test_run(db, db.get(Study, 1), actor="test", base_url="http://testserver")
+    login(client, "erin")
+    listed = {row["participant"]: row["test_run"] for row in client.get("/api/studies/1/participants").json()}
+    assert listed[run.participant] is True and listed["P0001"] is False
+
+    def manifest(query: str) -> dict:
+        response = client.post(f"/api/studies/1/export{query}", headers=ORIGIN)
+        with zipfile.ZipFile(io.BytesIO(response.content)) as zipped:
+            return json.loads(zipped.read("web_e2e/manifest.json"))
+
+    assert (manifest("")["test_runs"], manifest("")["test_runs_excluded"]) == ([], 1)
+    assert manifest("?include_test_runs=true")["test_runs"] == [run.participant]
