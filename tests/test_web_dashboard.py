@@ -76,11 +76,19 @@ def test_the_study_page_lists_progress_and_enrols_with_links_shown_once(dash):
     overview = client.get("/dashboard").text
     assert "web_e2e" in overview and "Live sessions" in overview
     page = client.get("/dashboard/studies/1").text
-    assert page.count("<code>consent</code>") == 2  # both enrolled, neither started
-    response = client.post("/dashboard/studies/1/enrol", data={"n": "2"}, headers=ORIGIN)
-    links = re.findall(r"/p/[A-Za-z0-9_-]{32}", response.text)
-    assert len(links) == 2
-    assert client.get("/dashboard/studies/1").text.count("<code>consent</code>") == 4
+    assert page.count("<td>Consent</td>") == 2  # both enrolled, neither started
+    response = client.post("/dashboard/studies/1/enrol", data={"n": "2"}, headers=ORIGIN, follow_redirects=False)
+    assert response.status_code == 303
+    shown = response.headers["location"]
+    assert re.fullmatch(r"/dashboard/studies/1/links/[A-Za-z0-9_-]{22}", shown)
+    links = re.findall(r"/p/[A-Za-z0-9_-]{32}", client.get(shown).text)
+    assert len(set(links)) == 2
+    # Reloading the page shows the same links and enrols nobody.
+    assert re.findall(r"/p/[A-Za-z0-9_-]{32}", client.get(shown).text) == links
+    assert client.get("/dashboard/studies/1").text.count("<td>Consent</td>") == 4
+    # Only the account that issued them sees them.
+    login(client, "ana")
+    assert client.get(shown).status_code == 404
     # A cross-site form cannot enrol.
     assert client.post("/dashboard/studies/1/enrol", data={"n": "1"}, headers={"origin": "https://evil.example"}).status_code == 403
 
@@ -194,3 +202,52 @@ def test_malformed_requests_get_a_clear_4xx_not_a_server_error(dash):
         **ORIGIN, "content-type": "application/x-www-form-urlencoded"})
     assert response.status_code == 400 and response.json()["detail"] == "the form has more than 200 fields"
     assert client.get("/static/web/dashboard.js").status_code == 404
+
+
+def test_link_management_needs_an_experimenter_and_a_known_participant(dash):
+    client, _app, people = dash
+    login(client, "ana")
+    assert client.post(f"/dashboard/studies/1/participants/{people[1].code}/reissue", headers=ORIGIN).status_code == 403
+    login(client, "erin")
+    assert client.post("/dashboard/studies/1/participants/P9999/withdraw", headers=ORIGIN).status_code == 404
+    response = client.post(f"/dashboard/studies/1/participants/{people[1].code}/delete", headers=ORIGIN)
+    assert response.status_code == 404 and "unknown action &#39;delete&#39;; actions: reissue, withdraw" in response.text
+    assert client.post("/dashboard/studies/1/export", headers={"origin": "https://evil.example"}).status_code == 403
+
+
+def test_participant_routes_pass_the_same_gate_as_study_routes(dash):
+    client, _app, _people = dash
+    client.cookies.clear()
+    for path in ("/dashboard/live/99999", "/dashboard/live/99999/viewer/", "/dashboard/studies/1/links/x"):
+        assert client.get(path, follow_redirects=False).headers["location"] == "/dashboard/login", path
+    login(client, "erin")
+    response = client.get("/dashboard/live/99999")
+    assert response.status_code == 404 and "There is no participant 99999." in response.text
+    assert client.get("/dashboard/live/99999/viewer/").status_code == 404
+    assert client.post("/dashboard/live/99999/abort", headers=ORIGIN).status_code == 404
+    assert client.get("/dashboard/studies/99999").status_code == 404
+    response = client.get("/dashboard/studies/1/links/not-a-batch")
+    assert response.status_code == 404 and "These links are no longer shown" in response.text
+
+
+def test_the_api_export_includes_test_runs_only_when_asked(dash):
+    import io
+    import zipfile
+
+    from server.services import enrolment
+    from server.storage.tables import Study
+
+    client, app, _people = dash
+    with app.state.session_factory() as db:
+        run = enrolment.enroll_test_run(db, db.get(Study, 1), actor="test", base_url="http://testserver")
+    login(client, "erin")
+    listed = {row["participant"]: row["test_run"] for row in client.get("/api/studies/1/participants").json()}
+    assert listed[run.participant] is True and listed["P0001"] is False
+
+    def manifest(query: str) -> dict:
+        response = client.post(f"/api/studies/1/export{query}", headers=ORIGIN)
+        with zipfile.ZipFile(io.BytesIO(response.content)) as zipped:
+            return json.loads(zipped.read("web_e2e/manifest.json"))
+
+    assert (manifest("")["test_runs"], manifest("")["test_runs_excluded"]) == ([], 1)
+    assert manifest("?include_test_runs=true")["test_runs"] == [run.participant]

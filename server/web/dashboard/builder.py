@@ -32,8 +32,7 @@ from server.protocols.preview import preview
 from server.services import studies
 from server.services.checkpoints import CheckpointInfo, catalog, fitting
 from server.services.errors import ConflictError
-from server.storage.tables import Study
-from server.web.dashboard.access import TITLE, control_page_user, control_user, page, runtime_of
+from server.web.dashboard.access import TITLE, control_page_user, control_user, page, runtime_of, study_access
 from server.web.rendering import RowId, read_form, render
 
 router = APIRouter(prefix="/dashboard/builder", include_in_schema=False)
@@ -100,9 +99,9 @@ def version_page(study_id: RowId, request: Request) -> Response:
     if refused is not None:
         return refused
     with runtime_of(request).session_factory() as db:
-        study = db.get(Study, study_id)
-        if study is None:
-            return _no_study(study_id)
+        _user, study, refused = study_access(request, db, study_id)
+        if refused is not None:
+            return refused
         current = studies.latest_version(db, study)
         context = _editor(request, current.source, None, study.seed, seed_editable=False)
         return page("dash_builder_version.html", user, study=study, current=current, diff=None,
@@ -128,9 +127,9 @@ async def _posted(request: Request, action, *args) -> Response:
 
 def _version_action(request: Request, user, edited: Edited, study_id: int) -> Response:
     with runtime_of(request).session_factory() as db:
-        study = db.get(Study, study_id)
-        if study is None:
-            return _no_study(study_id)
+        _user, study, refused = study_access(request, db, study_id, control=True)
+        if refused is not None:
+            return refused
         current = studies.latest_version(db, study)
         diff = unified_diff(current.source, edited.text, current.version)
         diagnosis = _diagnose(request, edited.text)
@@ -225,6 +224,3 @@ def _checkpoint_picks(request: Request, text: str) -> list[tuple[Any, list[Check
     available = catalog(Path(runtime_of(request).settings.checkpoint_dir))
     return [(slot, fitting(available, slot.map, slot.robot or "")) for slot in slots]
 
-
-def _no_study(study_id: int) -> Response:
-    return render("message.html", status_code=404, title=TITLE, heading="No such study", message=f"There is no study {study_id}.")

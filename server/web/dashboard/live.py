@@ -1,4 +1,5 @@
-"""The dashboard's live view of a participant's session (read-only scene, status, abort and reset)."""
+"""The dashboard's live view of a participant's session: a scene that only watches, the status, and
+Abort and Reset, which act on a running trial only."""
 
 from __future__ import annotations
 
@@ -11,18 +12,17 @@ from starlette.concurrency import run_in_threadpool
 from server.live.contract import SessionHandle
 from server.live.proxy import relay_viewer
 from server.live.trial import LiveSessionError
-from server.storage.tables import Participant
+from server.services.enrolment import plan_of
 from server.web.dashboard.access import (
     CONTROL_ROLES,
-    TITLE,
-    control_user,
-    login_redirect,
     page,
+    participant_access,
     runtime_of,
     same_origin,
     user_of,
 )
-from server.web.rendering import RowId, render, viewer_response
+from server.web.dashboard.wording import describe_key
+from server.web.rendering import RowId, viewer_response
 
 router = APIRouter(prefix="/dashboard", include_in_schema=False)
 
@@ -34,14 +34,10 @@ def _live_session(connection, participant_id: RowId) -> SessionHandle | None:
 
 @router.get("/live/{participant_id}")
 def live_page(participant_id: RowId, request: Request) -> Response:
-    user = user_of(request)
-    if user is None:
-        return login_redirect()
     with runtime_of(request).session_factory() as db:
-        participant = db.get(Participant, participant_id)
-        if participant is None:
-            return render("message.html", status_code=404, title=TITLE,
-                          heading="No such participant", message="")
+        user, participant, refused = participant_access(request, db, participant_id)
+        if refused is not None:
+            return refused
         code, study_name, simulated = participant.code, participant.study.name, bool(participant.simulated)
     return page("dash_live.html", user, participant_id=participant_id, code=code, study=study_name,
                 simulated=simulated,
@@ -82,15 +78,23 @@ def session_status(session: SessionHandle) -> dict[str, Any]:
 def live_status(participant_id: RowId, request: Request) -> Response:
     if user_of(request) is None:
         return JSONResponse({"detail": "log in first"}, status_code=401)
+    with runtime_of(request).session_factory() as db:
+        _user, participant, refused = participant_access(request, db, participant_id)
+        if refused is not None:
+            return refused
+        plan = plan_of(participant)
     session = _live_session(request, participant_id)
     if session is None:
         return JSONResponse({"state": "offline"})
-    return JSONResponse(session_status(session), headers={"Cache-Control": "no-store"})
+    status = session_status(session)
+    status["step"] = describe_key(plan, status.get("key"))
+    return JSONResponse(status, headers={"Cache-Control": "no-store"})
 
 
 @router.post("/live/{participant_id}/{action}")
 def live_control(participant_id: RowId, action: str, request: Request) -> Response:
-    _user_row, refused = control_user(request)
+    with runtime_of(request).session_factory() as db:
+        _user, _participant, refused = participant_access(request, db, participant_id, control=True)
     if refused is not None:
         return refused
     session = _live_session(request, participant_id)
@@ -100,6 +104,8 @@ def live_control(participant_id: RowId, action: str, request: Request) -> Respon
         if action == "abort":
             session.abort_trial()
         elif action == "reset":
+            if not session.snapshot().running:
+                return JSONResponse({"detail": "no trial is running"}, status_code=409)
             session.reset_episode()
         else:
             return JSONResponse({"detail": f"unknown action {action!r}; actions: abort, reset"}, status_code=404)
@@ -110,9 +116,9 @@ def live_control(participant_id: RowId, action: str, request: Request) -> Respon
 
 @router.get("/live/{participant_id}/viewer/")
 def live_viewer_page(participant_id: RowId, request: Request) -> Response:
-    if user_of(request) is None:
-        return login_redirect()
-    return viewer_response(request)
+    with runtime_of(request).session_factory() as db:
+        _user, _participant, refused = participant_access(request, db, participant_id)
+    return refused if refused is not None else viewer_response(request)
 
 
 @router.websocket("/live/{participant_id}/viewer")
@@ -120,9 +126,14 @@ async def live_viewer_socket(websocket: WebSocket, participant_id: RowId) -> Non
     if not same_origin(websocket):
         await websocket.close(code=1008)
         return
-    user = await run_in_threadpool(user_of, websocket)
+    allowed = await run_in_threadpool(_may_watch, websocket, participant_id)
     session = _live_session(websocket, participant_id)
-    if user is None or session is None or session.viewer_port is None:
+    if not allowed or session is None or session.viewer_port is None:
         await websocket.close(code=1008)
         return
     await relay_viewer(websocket, session.viewer_port)
+
+
+def _may_watch(websocket: WebSocket, participant_id: int) -> bool:
+    with runtime_of(websocket).session_factory() as db:
+        return participant_access(websocket, db, participant_id)[2] is None

@@ -7,22 +7,19 @@ from typing import Any
 
 from fastapi import APIRouter, Request
 from fastapi.responses import JSONResponse, Response
-from starlette.concurrency import run_in_threadpool
 
-from server.kernel.errors import TeleopStudyError
-from server.services import enrolment, runs, studies
-from server.services.errors import ConflictError
-from server.storage.tables import Participant, Study
+from server.services import runs, studies
+from server.services.enrolment import plan_of
+from server.storage.tables import Participant
 from server.web.dashboard.access import (
     CONTROL_ROLES,
-    TITLE,
-    control_user,
     login_redirect,
     page,
-    read_dashboard_form,
     runtime_of,
+    study_access,
     user_of,
 )
+from server.web.dashboard.wording import describe_key, describe_step, seconds
 from server.web.rendering import RowId, render
 from server.web.runtime import WebRuntime
 
@@ -31,7 +28,10 @@ router = APIRouter(prefix="/dashboard", include_in_schema=False)
 
 def _live_rows(runtime: WebRuntime, db) -> list[dict[str, Any]]:
     rows = []
-    for participant_id, binding in list(runtime.bindings.items()):
+    for participant_id in list(runtime.bindings):
+        binding = runtime.binding(participant_id)  # None once the session is gone
+        if binding is None:
+            continue
         snapshot = binding.session.snapshot()
         participant = db.get(Participant, participant_id)
         if participant is None:
@@ -41,11 +41,12 @@ def _live_rows(runtime: WebRuntime, db) -> list[dict[str, Any]]:
             "participant_id": participant_id,
             "code": participant.code,
             "simulated": bool(participant.simulated),
+            "test_run": participant.test_run,
             "study": participant.study.name,
-            "step": snapshot.key,
+            "step": describe_key(plan_of(participant), snapshot.key),
             "state": snapshot.state,
             "connected": snapshot.connected,
-            "time_left_s": snapshot.time_left_s,
+            "time_left": seconds(snapshot.time_left_s),
             "label": snapshot.label,
             "map": spec.map if spec else None,
         })
@@ -61,29 +62,39 @@ def overview(request: Request) -> Response:
     with runtime.session_factory() as db:
         rows = []
         for study in studies.list_studies(db):
-            participants = list(db.query(Participant).filter(Participant.study_id == study.id))
+            participants = list(db.query(Participant).filter(Participant.study_id == study.id,
+                                                             Participant.test_run.is_(False)))
             rows.append({
                 "id": study.id, "name": study.name, "title": study.title, "enrolment": study.enrolment,
                 "participants": len(participants),
                 "completed": sum(1 for p in participants if p.status == "completed"),
                 "active": sum(1 for p in participants if p.status == "active"),
             })
-        live = _live_rows(runtime, db)
-    return page("dash_overview.html", user, studies=rows, live=live,
-                capacity=runtime.manager.max_sessions, in_use=len(runtime.manager))
+        sessions = _sessions(runtime, db)
+    return page("dash_overview.html", user, studies=rows, **sessions)
+
+
+def _sessions(runtime: WebRuntime, db) -> dict[str, Any]:
+    return {"live": _live_rows(runtime, db), "capacity": runtime.manager.max_sessions, "in_use": len(runtime.manager)}
+
+
+@router.get("/sessions")
+def sessions_monitor(request: Request) -> Response:
+    """The live sessions table alone: the overview's monitor reloads it every few seconds."""
+    if user_of(request) is None:
+        return JSONResponse({"detail": "log in first"}, status_code=401)
+    runtime = runtime_of(request)
+    with runtime.session_factory() as db:
+        return render("dash_sessions.html", **_sessions(runtime, db))
 
 
 @router.get("/studies/{study_id}")
 def study_page(study_id: RowId, request: Request) -> Response:
-    user = user_of(request)
-    if user is None:
-        return login_redirect()
     runtime = runtime_of(request)
     with runtime.session_factory() as db:
-        study = db.get(Study, study_id)
-        if study is None:
-            return render("message.html", status_code=404, title=TITLE,
-                          heading="No such study", message=f"There is no study {study_id}.")
+        user, study, refused = study_access(request, db, study_id)
+        if refused is not None:
+            return refused
         participants = []
         for participant in db.query(Participant).filter(Participant.study_id == study.id).order_by(Participant.id):
             progress = runs.progress(db, participant)
@@ -91,44 +102,16 @@ def study_page(study_id: RowId, request: Request) -> Response:
             snapshot = binding.session.snapshot() if binding is not None else None
             participants.append({
                 "id": participant.id, "code": participant.code, "cohort": participant.cohort,
+                "test_run": participant.test_run,
                 "sequence": participant.sequence, "status": participant.status,
                 "done": len(progress.done), "total": progress.total,
-                "next": progress.next_step.key if progress.next_step else "finished",
+                "next": describe_step(progress.next_step),
                 "last_seen": _ago(participant.last_seen_at),
                 "live": snapshot.state if snapshot else None,
                 "connected": bool(snapshot and snapshot.connected),
             })
         return page("dash_study.html", user, study=study, participants=participants,
-                    can_control=user.role in CONTROL_ROLES, links=None)
-
-
-@router.post("/studies/{study_id}/enrol")
-async def enrol(study_id: RowId, request: Request) -> Response:
-    user, refused = control_user(request)
-    if refused is not None:
-        return refused
-    form = await read_dashboard_form(request)
-    runtime = runtime_of(request)
-    try:
-        n = int(form.get("n", "1"))
-    except ValueError:
-        n = 0
-
-    def do() -> Response:
-        with runtime.session_factory() as db:
-            study = db.get(Study, study_id)
-            if study is None:
-                return JSONResponse({"detail": f"no study {study_id}"}, status_code=404)
-            try:
-                created = enrolment.enroll(db, study, n, actor=f"user:{user.username}",
-                                           base_url=runtime.settings.base_url)
-            except (ConflictError, TeleopStudyError) as exc:
-                return render("message.html", status_code=409, title=TITLE,
-                              heading="Cannot enrol", message=str(exc))
-            links = "\n".join(f"{e.participant}\t{e.cohort}\t{e.link}" for e in created)
-        return render("dash_links.html", title=TITLE, user=user, study=study, links=links)
-
-    return await run_in_threadpool(do)
+                    can_control=user.role in CONTROL_ROLES)
 
 
 def _ago(moment: dt.datetime | None) -> str:
