@@ -122,7 +122,8 @@ def test_build_create_enrol_and_publish_a_second_version(site, browser_page, sho
     page.fill("#enrol-n", "2")
     page.click("#enrol-submit")
     page.wait_for_selector("#links")
-    assert len(page.locator("#links").inner_text().strip().splitlines()) == 2
+    assert page.locator("#links tbody tr").count() == 2
+    assert page.locator("#links code.link").nth(0).inner_text().startswith("http")
 
     # A second version: the diff, then published and audited.
     with app.state.session_factory() as db:
