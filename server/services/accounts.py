@@ -8,6 +8,7 @@ enrol, export), ``analyst`` (read studies and progress, export). The first admin
 from __future__ import annotations
 
 import datetime as dt
+import functools
 import math
 import re
 import threading
@@ -16,6 +17,8 @@ from collections import deque
 from collections.abc import Callable
 from typing import Literal
 
+import anyio
+import anyio.to_thread
 from sqlalchemy import select
 from sqlalchemy.orm import Session
 
@@ -82,13 +85,34 @@ def ensure_development_admin(db: Session, *, username: str = "admin") -> str:
     return password
 
 
-def authenticate(db: Session, *, username: str, password: str) -> User:
-    """The active account with these credentials; otherwise :class:`AuthenticationError`."""
-    user = db.scalar(select(User).where(User.username == username))
+#: Password checks (scrypt: 32 MiB and about 0.15 s each) that run at once; further logins wait for
+#: a slot without holding a worker thread, so a login flood cannot starve the participant pages.
+CONCURRENT_PASSWORD_CHECKS = 2
+
+
+def find_account(db: Session, *, username: str) -> User | None:
+    """The account named ``username`` (None if there is none), read in a transaction that has ended
+    when this returns: on SQLite every transaction holds the write lock, and the password check
+    that follows is slow, so it must run outside any transaction."""
+    with committing(db):
+        return db.scalar(select(User).where(User.username == username))
+
+
+def password_matches(user: User | None, password: str) -> bool:
+    """Whether ``user`` is an active account with this password. Without an account the check costs
+    the same time, so unknown usernames are not revealed by timing. Runs no database statement."""
     if user is None:
         dummy_verify(password)
-        raise AuthenticationError("wrong username or password")
-    if not verify_password(password, user.password_hash) or not user.is_active:
+        return False
+    return verify_password(password, user.password_hash) and user.is_active
+
+
+def authenticate(db: Session, *, username: str, password: str) -> User:
+    """The active account with these credentials; otherwise :class:`AuthenticationError`.
+
+    No transaction is open while the password is checked (see :func:`find_account`)."""
+    user = find_account(db, username=username)
+    if not password_matches(user, password):
         raise AuthenticationError("wrong username or password")
     return user
 
@@ -105,6 +129,8 @@ class LoginThrottle:
         max_failures: Failed attempts allowed within the window.
         window_s: The window, in [s].
         clock: Monotonic clock in [s].
+        max_keys: Most (username, address) records kept; the quietest go first.
+        concurrent_checks: Password checks that run at once (see :meth:`authenticate`).
     """
 
     def __init__(
@@ -113,6 +139,7 @@ class LoginThrottle:
         window_s: float = 900.0,
         clock: Callable[[], float] = time.monotonic,
         max_keys: int = 10_000,
+        concurrent_checks: int = CONCURRENT_PASSWORD_CHECKS,
     ):
         self.max_failures = max_failures
         self.window_s = window_s
@@ -120,6 +147,8 @@ class LoginThrottle:
         self._clock = clock
         self._lock = threading.Lock()
         self._failures: dict[tuple[str, str], deque[float]] = {}
+        self.concurrent_checks = concurrent_checks
+        self._limiter: anyio.CapacityLimiter | None = None
 
     def _recent(self, key: tuple[str, str], now: float) -> deque[float]:
         failures = self._failures.get(key, deque())
@@ -159,16 +188,26 @@ class LoginThrottle:
         with self._lock:
             self._failures.pop((username.lower(), client), None)
 
-    def authenticate(self, db: Session, *, username: str, password: str, client: str) -> User:
-        """:func:`authenticate`, refused while paused, with the outcome recorded."""
+    async def authenticate(self, db: Session, *, username: str, password: str, client: str) -> User:
+        """:func:`authenticate` for an async route, refused while paused, with the outcome recorded.
+
+        The account is read on a worker thread and the transaction ended; then the password is
+        checked on a worker thread too, at most :data:`CONCURRENT_PASSWORD_CHECKS` at once. Logins
+        beyond those wait here, on the event loop, not on a worker thread."""
         self.check(username, client)
-        try:
-            user = authenticate(db, username=username, password=password)
-        except AuthenticationError:
+        user = await anyio.to_thread.run_sync(functools.partial(find_account, db, username=username))
+        matches = await anyio.to_thread.run_sync(password_matches, user, password, limiter=self._password_slots())
+        if not matches:
             self.failed(username, client)
-            raise
+            raise AuthenticationError("wrong username or password")
         self.succeeded(username, client)
         return user
+
+    def _password_slots(self) -> anyio.CapacityLimiter:
+        # Made on first use, inside the event loop that serves the logins.
+        if self._limiter is None:
+            self._limiter = anyio.CapacityLimiter(self.concurrent_checks)
+        return self._limiter
 
 
 def issue_token(db: Session, user: User, *, ttl_s: float) -> tuple[str, AuthToken]:

@@ -15,11 +15,13 @@ from __future__ import annotations
 
 import hashlib
 import secrets
+import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from sqlalchemy.exc import OperationalError
 from sqlalchemy.orm import Session
 
 from server.live.trial import TrialResult, TrialSpec
@@ -134,6 +136,36 @@ def trial_spec(view: ParticipantView, *, attempt: int, checkpoint_dir: Path) -> 
         label=step.label or "",
         seed=trial_seed(view.participant.study.seed, view.participant.id, step.key, attempt),
     )
+
+
+#: Tries at storing a trial result, and the wait before the first retry in [s] (doubling, at most
+#: :data:`STORE_MAX_WAIT_S`): together about a minute in which the database may be locked or away.
+STORE_ATTEMPTS = 9
+STORE_FIRST_WAIT_S = 0.25
+STORE_MAX_WAIT_S = 15.0
+
+
+def store_result_until_saved(
+    session_factory: Callable[[], Session],
+    trial_id: int,
+    result: TrialResult,
+    *,
+    attempts: int = STORE_ATTEMPTS,
+    first_wait_s: float = STORE_FIRST_WAIT_S,
+    sleep: Callable[[float], None] = time.sleep,
+) -> None:
+    """:func:`store_result`, tried again while the database is locked or unreachable
+    (``OperationalError``), up to ``attempts`` times with doubling waits. Each try is idempotent, so
+    what an earlier try stored is not stored twice. The last failure is raised: the participant's
+    HUD then says that saving failed."""
+    for attempt in range(1, attempts + 1):
+        try:
+            store_result(session_factory, trial_id, result)
+            return
+        except OperationalError:
+            if attempt == attempts:
+                raise
+            sleep(min(first_wait_s * 2 ** (attempt - 1), STORE_MAX_WAIT_S))
 
 
 def store_result(session_factory: Callable[[], Session], trial_id: int, result: TrialResult) -> None:

@@ -167,7 +167,7 @@ class WebRuntime:
                 return  # a trial that was never recorded as started (cannot happen via the web)
             if binding is not None:
                 binding.trial_id = None
-            participation.store_result(self.session_factory, trial_id, result)
+            participation.store_result_until_saved(self.session_factory, trial_id, result)
 
         return store
 

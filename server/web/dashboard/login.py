@@ -28,27 +28,19 @@ async def login(request: Request) -> Response:
         return forbidden("cross-origin requests are refused")
     form = await read_dashboard_form(request)
     runtime = runtime_of(request)
-
     client = request.client.host if request.client else ""
-
-    def attempt() -> str | TooManyAttemptsError | None:
+    try:
         with runtime.session_factory() as db:
-            try:
-                user = request.app.state.login_throttle.authenticate(
-                    db, username=form.get("username", ""), password=form.get("password", ""), client=client
-                )
-            except TooManyAttemptsError as exc:
-                return exc
-            except AuthenticationError:
-                return None
-            token, _row = accounts.issue_token(db, user, ttl_s=runtime.settings.auth_token_ttl_s)
-            return token
-
-    token = await run_in_threadpool(attempt)
-    if isinstance(token, TooManyAttemptsError):
+            user = await request.app.state.login_throttle.authenticate(
+                db, username=form.get("username", ""), password=form.get("password", ""), client=client
+            )
+            token, _row = await run_in_threadpool(
+                accounts.issue_token, db, user, ttl_s=runtime.settings.auth_token_ttl_s
+            )
+    except TooManyAttemptsError as exc:
         return render("dash_login.html", status_code=429, title=TITLE,
-                      error=f"Too many failed logins; try again in {math.ceil(token.retry_after_s / 60)} minute(s).")
-    if token is None:
+                      error=f"Too many failed logins; try again in {math.ceil(exc.retry_after_s / 60)} minute(s).")
+    except AuthenticationError:
         return render("dash_login.html", status_code=401, title=TITLE, error="Wrong username or password.")
     response = RedirectResponse("/dashboard", status_code=303)
     response.set_cookie(
