@@ -423,7 +423,7 @@ def test_serve_on_a_fresh_checkout_then_kill_minus_nine(tmp_path, run_participan
     assert any("demo study: demo (created)" in line for line in lines)
     (printed_link,) = [line for line in lines if "participant link" in line]
     assert re.search(rf"http://127\.0\.0\.1:{port}/p/[A-Za-z0-9_-]{{22,}}$", printed_link), printed_link
-    password = re.search(r"admin / (\S+) \(new at every start\)", lines[-1]).group(1)
+    password = re.search(r"admin / (\S+) \(shown once", lines[-1]).group(1)
     base = f"http://127.0.0.1:{port}"
     try:
         for _ in range(150):

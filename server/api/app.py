@@ -84,6 +84,10 @@ def create_app(settings: Settings | None = None, *, engine: Engine | None = None
         version=__version__,
         description="Experimenter and participant API of the teleoperation user-study platform.",
         lifespan=lifespan,
+        # Swagger UI's page loads its assets from a CDN (no installed package ships them): only in
+        # development, on loopback (see server.core.config.decide_environment).
+        docs_url="/docs" if settings.environment == "development" else None,
+        redoc_url=None,
     )
     app.state.settings = settings
     app.state.engine = engine

@@ -2,8 +2,11 @@
 
 On start it migrates the database (default ``sqlite:///data/teleop-study.db``), creates the demo study
 from ``study_protocols/demo.yaml`` if no study of that name exists, and prints the server's address.
-In development mode (the default; ``TELEOP_ENVIRONMENT=production`` turns it off) it also prints a
-fresh one-time password for the ``admin`` account.
+A fresh database (no study, no account) on a loopback host runs in development mode: ``serve``
+creates the ``admin`` account and one demo participant, prints their password and link once, and
+serves ``/docs``. Any other database, or any other host, runs in production mode unless told
+otherwise, and development mode is refused on a host that is not loopback. No start ever changes an
+existing account or enrols a participant into a study that already existed.
 """
 
 from __future__ import annotations
@@ -13,6 +16,7 @@ import logging
 import re
 import sys
 from dataclasses import dataclass
+from typing import Literal
 
 from server.core.config import Settings
 
@@ -33,7 +37,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--db", metavar="URL", default=None, help="database URL (default sqlite:///data/teleop-study.db)")
     p.add_argument("--base-url", default=None, help="origin of participant links (default http://HOST:PORT)")
     p.add_argument("--environment", choices=["development", "production"], default=None,
-                   help="development prints a one-time admin password (default development)")
+                   help="development creates an admin account on an empty database and serves /docs, loopback "
+                   "hosts only (default: development for an empty database on loopback, else production)")
     p.add_argument("--no-demo", action="store_true", help="do not create the demo study")
     p.add_argument("--max-sessions", type=int, default=None,
                    help="participants on a trial page at once (default 8; one process each)")
@@ -48,13 +53,17 @@ class Prepared:
 
     Attributes:
         revision: Schema revision of the database.
+        environment: The mode the server runs in (see :func:`~server.core.config.decide_environment`).
         demo_study: Name of the demo study, if it exists.
         demo_created: Whether this start created it.
-        admin_password: The development admin password (development mode only).
-        demo_link: A fresh participant link into the demo study (development mode only).
+        admin_password: The password of the ``admin`` account this start created (development mode on
+            a database without accounts only; an existing account is never changed).
+        demo_link: The link of the demo participant, enrolled when this start created the demo study
+            (development mode only).
     """
 
     revision: str
+    environment: Literal["development", "production"]
     demo_study: str | None
     demo_created: bool
     admin_password: str | None
@@ -62,44 +71,80 @@ class Prepared:
 
 
 def prepare(settings: Settings, *, demo: bool = True) -> Prepared:
-    """Migrate the database, create the demo study if needed, and (in development) reset the
-    ``admin`` password. A broken demo protocol is reported on stderr and does not stop the server."""
-    from sqlalchemy import select
+    """Migrate the database, decide the mode, create the demo study if needed and, in development
+    mode on a fresh database, the ``admin`` account and one demo participant. A broken demo protocol
+    is reported on stderr and does not stop the server.
 
-    from server.kernel.errors import TeleopStudyError
-    from server.protocols import load_protocol
-    from server.services import accounts, enrolment, studies
+    Raises:
+        ConfigError: Development mode on a host that is not loopback.
+    """
+    from server.core.config import decide_environment
+    from server.services import accounts
     from server.storage import make_engine, make_session_factory, upgrade
-    from server.storage.tables import Study
 
     url = settings.resolved_database_url
     revision = upgrade(url)
     engine = make_engine(url, busy_timeout_ms=settings.sqlite_busy_timeout_ms)
-    demo_name, created, password, link = None, False, None, None
+    password, link = None, None
     try:
         with make_session_factory(engine)() as db:
-            if demo:
-                try:
-                    protocol, source = load_protocol(settings.demo_protocol, checkpoint_dir=settings.checkpoint_dir)
-                    demo_name = protocol.name
-                    if db.scalar(select(Study).where(Study.name == protocol.name)) is None:
-                        studies.create_study(db, protocol, source, actor="serve")
-                        created = True
-                except TeleopStudyError as exc:
-                    demo_name = None
-                    print(f"warning: demo study not created: {exc}", file=sys.stderr)
-            if settings.environment == "development":
-                password = accounts.ensure_development_admin(db)
-                study = db.scalar(select(Study).where(Study.name == demo_name)) if demo_name else None
-                if study is not None and study.enrolment == "open":
-                    # A link shows its token once, so every development start enrols a new one.
-                    (entry,) = enrolment.enroll(db, study, 1, actor="serve", base_url=settings.base_url)
-                    link = entry.link
+            environment = decide_environment(settings, database_in_use=_in_use(db))
+            demo_name, created = _ensure_demo_study(db, settings) if demo else (None, False)
+            if environment == "development":
+                password = accounts.create_development_admin(db)
+                if created:
+                    link = _enrol_demo_participant(db, settings, demo_name)
     finally:
         engine.dispose()
     return Prepared(
-        revision=revision, demo_study=demo_name, demo_created=created, admin_password=password, demo_link=link
+        revision=revision, environment=environment, demo_study=demo_name, demo_created=created,
+        admin_password=password, demo_link=link,
     )
+
+
+def _in_use(db) -> bool:  # noqa: ANN001 (a Session)
+    """Whether the database holds a study or an account (then it is someone's real data)."""
+    from sqlalchemy import exists, select
+
+    from server.storage.tables import Study, User
+
+    return bool(db.scalar(select(exists().where(Study.id.isnot(None))))) or bool(
+        db.scalar(select(exists().where(User.id.isnot(None))))
+    )
+
+
+def _ensure_demo_study(db, settings: Settings) -> tuple[str | None, bool]:  # noqa: ANN001
+    """The demo study's name (None if its protocol is broken) and whether it was created now."""
+    from sqlalchemy import select
+
+    from server.kernel.errors import TeleopStudyError
+    from server.protocols import load_protocol
+    from server.services import studies
+    from server.storage.tables import Study
+
+    try:
+        protocol, source = load_protocol(settings.demo_protocol, checkpoint_dir=settings.checkpoint_dir)
+        if db.scalar(select(Study).where(Study.name == protocol.name)) is not None:
+            return protocol.name, False
+        studies.create_study(db, protocol, source, actor="serve")
+        return protocol.name, True
+    except TeleopStudyError as exc:
+        print(f"warning: demo study not created: {exc}", file=sys.stderr)
+        return None, False
+
+
+def _enrol_demo_participant(db, settings: Settings, demo_name: str) -> str | None:  # noqa: ANN001
+    """Enrol the one demo participant of a just-created demo study; returns the link (shown once)."""
+    from sqlalchemy import select
+
+    from server.services import enrolment
+    from server.storage.tables import Study
+
+    study = db.scalar(select(Study).where(Study.name == demo_name))
+    if study is None or study.enrolment != "open":
+        return None
+    (entry,) = enrolment.enroll(db, study, 1, actor="serve", base_url=settings.base_url)
+    return entry.link
 
 
 def cmd_serve(args: argparse.Namespace) -> int:
@@ -107,33 +152,45 @@ def cmd_serve(args: argparse.Namespace) -> int:
 
     from server.api.app import create_app
     from server.core.config import get_settings
-    from server.storage import normalize_url
 
     settings = get_settings(
         host=args.host, port=args.port, database_url=args.db, public_base_url=args.base_url,
         environment=args.environment, max_live_sessions=args.max_sessions,
     )
     prepared = prepare(settings, demo=not args.no_demo)
+    settings = settings.model_copy(update={"environment": prepared.environment})
+    print("\n".join(startup_lines(settings, prepared)), flush=True)
+    uvicorn.Server(uvicorn_config(create_app(settings), settings, log_level=args.log_level)).run()
+    return 0
+
+
+def startup_lines(settings: Settings, prepared: Prepared) -> list[str]:
+    """What ``serve`` prints at start: addresses, database, mode, and what to do next."""
+    from server.storage import normalize_url
+
     shown_db = normalize_url(settings.resolved_database_url).render_as_string(hide_password=True)
     lines = [
         f"teleop-study serving at http://{settings.host}:{settings.port}",
         f"  experimenter dashboard: {settings.base_url}/dashboard/login",
-        f"  API documentation: {settings.base_url}/docs",
         f"  database: {shown_db} (schema revision {prepared.revision})",
     ]
+    if prepared.environment == "development":
+        lines.append("  mode: development (a fresh database on a loopback host; TELEOP_ENVIRONMENT=production turns it off)")
+        lines.append(f"  API documentation: {settings.base_url}/docs (its page loads Swagger UI from a CDN: needs network)")
+    else:
+        lines.append("  mode: production (no account is created or changed; no /docs)")
     if prepared.demo_study:
         state = "created" if prepared.demo_created else "exists"
         lines.append(f"  demo study: {prepared.demo_study} ({state}); enrol with: "
                      f"teleop-study enroll {prepared.demo_study} --n 1 --db {settings.resolved_database_url}")
     if prepared.demo_link:
-        lines.append(f"  participant link (demo study, new at every start): {prepared.demo_link}")
+        lines.append(f"  participant link (demo study, shown once): {prepared.demo_link}")
     if prepared.admin_password:
-        lines.append(f"  development admin login: admin / {prepared.admin_password} (new at every start)")
+        lines.append(f"  development admin login: admin / {prepared.admin_password} (shown once; change it with: "
+                     "teleop-study user password --username admin)")
     else:
-        lines.append("  create an admin account with: teleop-study user create --role admin --username NAME")
-    print("\n".join(lines), flush=True)
-    uvicorn.Server(uvicorn_config(create_app(settings), settings, log_level=args.log_level)).run()
-    return 0
+        lines.append("  log in with your account, or create one with: teleop-study user create --role admin --username NAME")
+    return lines
 
 
 def uvicorn_config(app, settings: Settings, *, log_level: str = "warning"):

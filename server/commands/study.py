@@ -1,5 +1,5 @@
 """Study subcommands: ``protocol validate``, ``study create|list|show|enrolment``, ``enroll``,
-``export``, ``db upgrade`` and ``user create``.
+``export``, ``db upgrade`` and ``user create|password``.
 
 Every command that touches a database takes ``--db URL`` (default: ``TELEOP_DATABASE_URL``, else the
 embedded ``sqlite:///data/teleop-study.db``). ``postgresql://`` URLs are accepted as written.
@@ -150,13 +150,40 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     _add_db(p)
     p.add_argument("--username", required=True, help="3-64 letters, digits or . _ @ -")
     p.add_argument("--role", required=True, choices=["admin", "experimenter", "analyst"], help="the account's role")
-    group = p.add_mutually_exclusive_group()
-    group.add_argument("--password", default=None, help="the password (at least 10 characters)")
-    group.add_argument("--password-stdin", action="store_true", help="read the password from standard input")
+    _add_password_options(p)
     p.set_defaults(func=cmd_user_create)
+    p = user_sub.add_parser(
+        "password",
+        help="set an account's password",
+        description=(
+            "Replace an account's password and revoke its login tokens (audited). Without --password "
+            "(or --password-stdin) a random password is generated and printed once."
+        ),
+    )
+    _add_db(p)
+    p.add_argument("--username", required=True, help="the account")
+    _add_password_options(p)
+    p.set_defaults(func=cmd_user_password)
 
 
 # --- helpers ------------------------------------------------------------------------------------
+
+
+def _add_password_options(parser: argparse.ArgumentParser) -> None:
+    group = parser.add_mutually_exclusive_group()
+    group.add_argument("--password", default=None, help="the password (at least 10 characters)")
+    group.add_argument("--password-stdin", action="store_true", help="read the password from standard input")
+
+
+def _password_of(args: argparse.Namespace) -> tuple[str, bool]:
+    """The password the options give, and whether it was generated (then it is printed once)."""
+    from server.security import new_password
+
+    if args.password_stdin:
+        return sys.stdin.readline().rstrip("\r\n"), False
+    if args.password is not None:
+        return args.password, False
+    return new_password(), True
 
 
 def _settings(args: argparse.Namespace):
@@ -372,19 +399,24 @@ def cmd_db_upgrade(args: argparse.Namespace) -> int:
 
 
 def cmd_user_create(args: argparse.Namespace) -> int:
-    from server.security import new_password
     from server.services import accounts, audit
 
-    generated = False
-    if args.password_stdin:
-        password = sys.stdin.readline().rstrip("\r\n")
-    elif args.password is not None:
-        password = args.password
-    else:
-        password, generated = new_password(), True
+    password, generated = _password_of(args)
     with _Database(_settings(args).resolved_database_url) as db:
         user = accounts.create_user(db, username=args.username, role=args.role, password=password, actor=audit.cli_actor())
         print(f"created {user.role} account {user.username!r}")
+    if generated:
+        print(f"password (shown once): {password}")
+    return 0
+
+
+def cmd_user_password(args: argparse.Namespace) -> int:
+    from server.services import accounts, audit
+
+    password, generated = _password_of(args)
+    with _Database(_settings(args).resolved_database_url) as db:
+        accounts.set_password(db, username=args.username, password=password, actor=audit.cli_actor())
+        print(f"password of {args.username!r} changed; its login tokens are revoked")
     if generated:
         print(f"password (shown once): {password}")
     return 0

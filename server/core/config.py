@@ -27,8 +27,12 @@ class Settings(BaseSettings):
     (``TELEOP_DATABASE_URL``, ``TELEOP_ENVIRONMENT``, ...).
 
     Attributes:
-        environment: ``development`` prints a one-time admin password at start; ``production`` never
-            creates accounts on its own.
+        environment: ``development`` creates an ``admin`` account on an empty database (its password
+            printed once), enrols one demo participant and serves ``/docs``; ``production`` never
+            creates accounts on its own. None (the default) lets ``serve`` decide: development only
+            for an empty database (no study, no account) on a loopback host, else production
+            (see :func:`decide_environment`). An app built directly from None settings serves no
+            ``/docs`` and creates nothing.
         database_url: SQLAlchemy URL. ``sqlite:///path`` (the embedded default) or
             ``postgresql://user@host/db`` (mapped to the psycopg 3 driver). None means
             ``sqlite:///<data_dir>/teleop-study.db``.
@@ -54,7 +58,7 @@ class Settings(BaseSettings):
 
     model_config = SettingsConfigDict(env_prefix="TELEOP_", extra="forbid")
 
-    environment: Literal["development", "production"] = "development"
+    environment: Literal["development", "production"] | None = None
     database_url: str | None = None
     data_dir: Path = DEFAULT_DATA_DIR
     host: str = "127.0.0.1"
@@ -99,6 +103,34 @@ class Settings(BaseSettings):
             return self.public_base_url
         host = "127.0.0.1" if self.host in ("0.0.0.0", "::") else self.host
         return f"http://{host}:{self.port}"
+
+
+#: Host names that reach this machine only.
+LOOPBACK_HOSTS = frozenset({"127.0.0.1", "localhost", "::1"})
+
+
+def is_loopback(host: str) -> bool:
+    return host in LOOPBACK_HOSTS or host.startswith("127.")
+
+
+def decide_environment(settings: Settings, *, database_in_use: bool) -> Literal["development", "production"]:
+    """The mode ``serve`` runs in: the one set, else development for an empty database on a loopback
+    host and production otherwise.
+
+    Raises:
+        ConfigError: Development mode is asked for on a host that is not loopback (it prints an
+            admin password and serves ``/docs``).
+    """
+    from server.kernel.errors import ConfigError
+
+    if settings.environment is None:
+        return "development" if not database_in_use and is_loopback(settings.host) else "production"
+    if settings.environment == "development" and not is_loopback(settings.host):
+        raise ConfigError(
+            f"development mode runs on a loopback host only (127.0.0.1, localhost or ::1), not {settings.host!r}; "
+            "serve other hosts with --environment production (TELEOP_ENVIRONMENT=production)"
+        )
+    return settings.environment
 
 
 def get_settings(**overrides: object) -> Settings:

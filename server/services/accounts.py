@@ -2,7 +2,8 @@
 
 Roles: ``admin`` (everything, including accounts), ``experimenter`` (create and change studies,
 enrol, export), ``analyst`` (read studies and progress, export). The first admin comes from
-``teleop-study user create --role admin`` (or, in development mode, from ``serve``).
+``teleop-study user create --role admin`` (or, in development mode on an empty database, from
+``serve``).
 """
 
 from __future__ import annotations
@@ -72,16 +73,18 @@ def set_password(db: Session, *, username: str, password: str, actor: str) -> Us
     return user
 
 
-def ensure_development_admin(db: Session, *, username: str = "admin") -> str:
-    """Create the account ``username`` (role admin) or give it a new random password; returns it.
+def create_development_admin(db: Session, *, username: str = "admin") -> str | None:
+    """Create the account ``username`` (role admin) with a random password, which is returned, on a
+    database that has no account yet; None (and nothing changed) when any account exists.
 
-    Only for development mode: ``serve`` prints the password once at start.
-    """
+    Only for development mode: ``serve`` prints the password once. An existing account's password
+    is never replaced."""
+    with committing(db):
+        has_accounts = db.scalar(select(User.id).limit(1)) is not None
+    if has_accounts:
+        return None
     password = new_password()
-    if db.scalar(select(User).where(User.username == username)) is None:
-        create_user(db, username=username, role="admin", password=password, actor="serve:development")
-    else:
-        set_password(db, username=username, password=password, actor="serve:development")
+    create_user(db, username=username, role="admin", password=password, actor="serve:development")
     return password
 
 
