@@ -60,6 +60,8 @@ class Prepared:
             a database without accounts only; an existing account is never changed).
         demo_link: The link of the demo participant, enrolled when this start created the demo study
             (development mode only).
+        interrupted: Attempts an earlier server left running (a crash or a kill), now flagged as
+            interrupted (see :func:`~server.services.runs.interrupt_abandoned`).
     """
 
     revision: str
@@ -68,6 +70,7 @@ class Prepared:
     demo_created: bool
     admin_password: str | None
     demo_link: str | None = None
+    interrupted: int = 0
 
 
 def prepare(settings: Settings, *, demo: bool = True) -> Prepared:
@@ -79,7 +82,7 @@ def prepare(settings: Settings, *, demo: bool = True) -> Prepared:
         ConfigError: Development mode on a host that is not loopback.
     """
     from server.core.config import decide_environment
-    from server.services import accounts
+    from server.services import accounts, runs
     from server.storage import make_engine, make_session_factory, upgrade
 
     url = settings.resolved_database_url
@@ -89,6 +92,7 @@ def prepare(settings: Settings, *, demo: bool = True) -> Prepared:
     try:
         with make_session_factory(engine)() as db:
             environment = decide_environment(settings, database_in_use=_in_use(db))
+            interrupted = len(runs.interrupt_abandoned(db))
             demo_name, created = _ensure_demo_study(db, settings) if demo else (None, False)
             if environment == "development":
                 password = accounts.create_development_admin(db)
@@ -98,7 +102,7 @@ def prepare(settings: Settings, *, demo: bool = True) -> Prepared:
         engine.dispose()
     return Prepared(
         revision=revision, environment=environment, demo_study=demo_name, demo_created=created,
-        admin_password=password, demo_link=link,
+        admin_password=password, demo_link=link, interrupted=interrupted,
     )
 
 
@@ -179,6 +183,8 @@ def startup_lines(settings: Settings, prepared: Prepared) -> list[str]:
         lines.append(f"  API documentation: {settings.base_url}/docs (its page loads Swagger UI from a CDN: needs network)")
     else:
         lines.append("  mode: production (no account is created or changed; no /docs)")
+    if prepared.interrupted:
+        lines.append(f"  trial attempts an earlier stop left running, now interrupted: {prepared.interrupted}")
     if prepared.demo_study:
         state = "created" if prepared.demo_created else "exists"
         lines.append(f"  demo study: {prepared.demo_study} ({state}); enrol with: "

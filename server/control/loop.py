@@ -184,20 +184,24 @@ class TickLog:
         self._n += 1
         return row
 
-    def raw(self) -> np.ndarray:
-        """The raw rows so far (header, qpos, qvel, commanded velocity), a copy."""
-        return self._data[: self._n].copy()
+    def raw(self, start: int = 0, stop: int | None = None) -> np.ndarray:
+        """The raw rows ``start:stop`` so far (header, qpos, qvel, commanded velocity), a copy."""
+        return self._data[start : self._n if stop is None else min(stop, self._n)].copy()
 
     def array(self) -> np.ndarray:
         """The expanded records, shape (ticks, len(columns()))."""
-        raw = self._data[: self._n]
+        return self.expand(self._data[: self._n])
+
+    def expand(self, raw: np.ndarray) -> np.ndarray:
+        """Raw rows (from :meth:`raw`) expanded into the records, shape (rows, len(columns())): the
+        kinematics run here, so a caller may expand rows off the simulation thread."""
         h = self._handles
         qpos, qvel = raw[:, self.qpos_cols], raw[:, self.qvel_cols]
         n_obj = len(self._object_ids)
-        kinematic = np.zeros((self._n, 8 + 7 * n_obj))  # ee pose, gripper, objects
+        kinematic = np.zeros((len(raw), 8 + 7 * n_obj))  # ee pose, gripper, objects
         scratch = mujoco.MjData(self._model)
         quat = np.zeros(4)
-        for i in range(self._n):
+        for i in range(len(raw)):
             scratch.qpos[:] = qpos[i]
             mujoco.mj_kinematics(self._model, scratch)
             kinematic[i, 0:3] = scratch.site_xpos[h.ee_site_id]
@@ -218,9 +222,13 @@ class TickLog:
             ]
         )
 
-    def as_dict(self) -> dict[str, np.ndarray]:
-        """The expanded records as one array per column."""
-        table = self.array()
+    def as_dict(self, start: int = 0) -> dict[str, np.ndarray]:
+        """The expanded records from row ``start`` on, as one array per column."""
+        return self.columns_of(self._data[start : self._n])
+
+    def columns_of(self, raw: np.ndarray) -> dict[str, np.ndarray]:
+        """Raw rows expanded (see :meth:`expand`) as one array per column."""
+        table = self.expand(raw)
         return {name: table[:, i].copy() for i, name in enumerate(self.columns())}
 
     def clear(self) -> None:

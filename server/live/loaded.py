@@ -57,3 +57,6 @@ class LoadedTrial:
         self.latencies: list[float] = []
         #: Trial times [s] of the running attempt's ticks that missed their deadline (the first 500).
         self.missed_at: list[float] = []
+        #: Ticks of the running attempt handed on as chunks so far, and how many chunks.
+        self.flushed_ticks = 0
+        self.flushed_batches = 0

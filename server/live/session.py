@@ -51,7 +51,8 @@ from server.live.pacing import TimingStats, attempt_timing
 from server.live.recording import DemoTrace
 from server.live.snapshot import IDLE, SessionSnapshot, TrialEnd, trial_snapshot
 from server.live.streaming import SceneStreamer, StreamStats
-from server.live.trial import Interruption, LiveSessionError, SceneInfo, TrialResult, TrialSpec
+from server.live.delivery import SerialLane
+from server.live.trial import Interruption, LiveSessionError, SceneInfo, TickChunk, TrialResult, TrialSpec
 from server.sim.scene import Scene
 
 
@@ -75,6 +76,10 @@ class LiveSession:
             (for a session whose ``on_trial_end`` only forwards results to another process).
         observe: The snapshot carries the ``observation`` a simulated participant acts on (the
             arm's joint positions and the episode's seed); off for a person's session.
+        on_ticks: Called with each :class:`TickChunk` of a running trial, every ``flush_every_s``
+            of trial time, in order with ``on_trial_end`` (whose result then holds only the ticks
+            after the last chunk). None keeps every tick for the result.
+        flush_every_s: Trial time between tick chunks, in [s].
     """
 
     def __init__(
@@ -91,6 +96,8 @@ class LiveSession:
         max_catch_up: int = 5,
         confirm_delivery: bool = False,
         observe: bool = False,
+        on_ticks: Callable[[TickChunk], None] | None = None,
+        flush_every_s: float = 1.0,
     ) -> None:
         self.session_id = session_id
         self.rate_hz = float(rate_hz)
@@ -103,6 +110,10 @@ class LiveSession:
         self.max_catch_up = int(max_catch_up)
         self.confirm_delivery = confirm_delivery
         self.observe = observe
+        self.on_ticks = on_ticks
+        self.flush_ticks = max(1, round(flush_every_s * self.rate_hz))
+        # Chunks and results go out one after another, even on a pool shared with other sessions.
+        self._lane = SerialLane(executor) if executor is not None else None
         self.input = InputChannel(watchdog_s=watchdog_s)
         self.timing = TimingStats()
         self.streamer: SceneStreamer | None = None
@@ -235,6 +246,7 @@ class LiveSession:
             prepared.timing_start = (timing.ticks, timing.missed, timing.skipped, time.perf_counter())
             prepared.latencies = []
             prepared.missed_at = []
+            prepared.flushed_ticks = prepared.flushed_batches = 0
             self._update_snapshot()
 
     def abort_trial(self) -> None:
@@ -284,6 +296,7 @@ class LiveSession:
         status = loop.status
         log = loop.log
         loop.log = TickLog(prepared.scene)  # the finished log goes to the worker whole
+        flushed = prepared.flushed_ticks  # those went out as chunks already
         demo = prepared.demo.episode(prepared.scene.robot.n_joints) if prepared.spec.record_demo else None
         result = TrialResult.from_loop(
             prepared.spec,
@@ -295,6 +308,7 @@ class LiveSession:
             demo=demo,
             number=self._result_count + 1,
             timing=self._trial_timing(prepared, float(status.trial_time_s)),
+            first_tick_batch=prepared.flushed_batches,
         )
         self._result_count += 1
         if interruption is None:
@@ -302,7 +316,7 @@ class LiveSession:
         self._update_snapshot(last_result=result)
 
         def deliver() -> None:
-            result.ticks = log.as_dict()
+            result.ticks = log.as_dict(start=flushed)
             if self.on_trial_end is not None:
                 try:
                     self.on_trial_end(result)
@@ -313,10 +327,34 @@ class LiveSession:
             if not self.confirm_delivery:
                 self.mark_delivered(result.number, saved=True)
 
-        if self.executor is not None:
-            self.executor.submit(deliver)
+        self._hand_on(deliver)
+
+    def _hand_on(self, delivery: Callable[[], None]) -> None:
+        """Run ``delivery`` in order after the earlier ones, off this thread when there is an executor."""
+        if self._lane is not None:
+            self._lane.submit(delivery)
         else:
-            deliver()
+            delivery()
+
+    def _flush_ticks(self, prepared: LoadedTrial) -> None:
+        """Hand on the running trial's ticks as a chunk once ``flush_ticks`` have gathered; the
+        caller holds the lock. The rows are copied here and expanded on the delivery's thread."""
+        log = prepared.loop.log
+        if self.on_ticks is None or len(log) - prepared.flushed_ticks < self.flush_ticks:
+            return
+        raw = log.raw(prepared.flushed_ticks)
+        seq = prepared.flushed_batches
+        prepared.flushed_ticks += len(raw)
+        prepared.flushed_batches += 1
+        on_ticks = self.on_ticks
+
+        def deliver() -> None:
+            try:
+                on_ticks(TickChunk(seq=seq, ticks=log.columns_of(raw)))
+            except Exception as exc:  # noqa: BLE001 - a storage failure must not kill the session
+                self.last_error = f"saving ticks of trial {prepared.spec.key!r} failed: {exc!r}"
+
+        self._hand_on(deliver)
 
     def _trial_timing(self, prepared: LoadedTrial, duration_s: float) -> dict[str, Any] | None:
         """The pacing record of the attempt that just ended (see :attr:`TrialResult.timing`)."""
@@ -486,6 +524,8 @@ class LiveSession:
                 silence = since_start if age is None else min(age, since_start)
                 if silence > self.interrupt_after_s:
                     self._interrupt("input_lost")
+                else:
+                    self._flush_ticks(prepared)
             self._tick_in_session += 1
             if self._tick_in_session % 5 == 0:
                 self._update_snapshot()

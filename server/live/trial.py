@@ -58,6 +58,20 @@ class TrialSpec:
 
 
 @dataclass
+class TickChunk:
+    """Ticks of a running trial handed on while it runs (one second of them by default), so that a
+    crash loses at most that much.
+
+    Attributes:
+        seq: The tick batch number (0, 1, ...; the trial's :class:`TrialResult` continues the count).
+        ticks: The rows, one array per column (as :attr:`TrialResult.ticks`).
+    """
+
+    seq: int
+    ticks: dict[str, np.ndarray]
+
+
+@dataclass
 class TrialResult:
     """A finished (or interrupted) trial, as the loop recorded it.
 
@@ -86,6 +100,8 @@ class TrialResult:
             ``rate_hz``, ``input_to_pose_ms`` (each move from rest: message received to the
             first pose frame pushed with it) and ``missed_at_s`` (the trial time of each missed
             tick, the first 500).
+        first_tick_batch: The tick batch number :attr:`ticks` starts at: the batches before it were
+            handed on during the trial (:class:`TickChunk`), so ``ticks`` holds only the rest.
     """
 
     key: str
@@ -105,6 +121,7 @@ class TrialResult:
     demo: dict[str, np.ndarray] | None = None
     number: int = 0
     timing: dict[str, Any] | None = None
+    first_tick_batch: int = 0
 
     @property
     def interrupted(self) -> bool:
@@ -123,6 +140,7 @@ class TrialResult:
         demo: dict[str, np.ndarray] | None = None,
         number: int = 0,
         timing: dict[str, Any] | None = None,
+        first_tick_batch: int = 0,
     ) -> TrialResult:
         """The result of the trial that ``loop`` has just ended (its status and events as they stand)."""
         status = loop.status
@@ -144,6 +162,7 @@ class TrialResult:
             demo=demo,
             number=number,
             timing=timing,
+            first_tick_batch=first_tick_batch,
         )
 
 

@@ -14,9 +14,10 @@ one pipe:
 * handle → child: input samples (fire and forget, about 30 a second), method calls with a reply
   (``load``, ``start_trial``, ...), delivery confirmations, stop;
 * child → handle: the HUD snapshot and the counters ten times a second, call replies (with a
-  fresh snapshot), and each finished trial (tick log included), which the handle passes to
-  ``on_trial_end`` on its executor and then confirms, so the HUD says "saved" only once the web
-  server has stored it.
+  fresh snapshot), each second of a running trial's ticks (when the handle has ``on_ticks``),
+  and each finished trial (the rest of its ticks included), which the handle passes to
+  ``on_trial_end`` on its executor, after the chunks, and then confirms, so the HUD says "saved"
+  only once the web server has stored it.
 
 Children are forked from a *forkserver* started before the web server's threads, with the heavy
 modules (MuJoCo, viser, the maps) preloaded, so a new session starts in a fraction of a second.
@@ -25,6 +26,7 @@ modules (MuJoCo, viser, the maps) preloaded, so a new session starts in a fracti
 from __future__ import annotations
 
 import collections
+import functools
 import itertools
 import multiprocessing
 import threading
@@ -41,7 +43,8 @@ from server.live.pacing import TimingStats
 from server.live.session import LiveSession
 from server.live.snapshot import IDLE, SessionSnapshot
 from server.live.streaming import StreamStats
-from server.live.trial import Interruption, LiveSessionError, SceneInfo, TrialResult, TrialSpec
+from server.live.delivery import SerialLane
+from server.live.trial import Interruption, LiveSessionError, SceneInfo, TickChunk, TrialResult, TrialSpec
 
 PRELOAD = ["server.live.session", "server.live.worker", "viser", "mujoco", "models"]
 PUBLISH_INTERVAL_S = 0.1
@@ -65,7 +68,7 @@ def process_context():
 # ---- the child process ---------------------------------------------------------------------------
 
 
-def _child_main(conn, session_id: str, options: dict[str, Any]) -> None:
+def _child_main(conn, session_id: str, options: dict[str, Any], stream_ticks: bool = False) -> None:
     send_lock = threading.Lock()
 
     def send(message: tuple) -> None:
@@ -75,7 +78,8 @@ def _child_main(conn, session_id: str, options: dict[str, Any]) -> None:
     results = ThreadPoolExecutor(max_workers=1, thread_name_prefix="live-results")
     session = LiveSession(
         session_id, on_trial_end=lambda result: send(("trial_end", result)), executor=results,
-        confirm_delivery=True, **options,
+        confirm_delivery=True, on_ticks=(lambda chunk: send(("ticks", chunk))) if stream_ticks else None,
+        **options,
     )
     session.start()
     stop = threading.Event()
@@ -170,6 +174,8 @@ class SessionProcess:
         session_id: Unique id.
         on_trial_end: Called with each :class:`TrialResult` on ``executor`` (in this process).
         executor: Where ``on_trial_end`` runs; a private one-thread pool when None.
+        on_ticks: Called with each :class:`TickChunk` of a running trial (see
+            :class:`LiveSession`), on ``executor``, in order with ``on_trial_end``.
         **options: :class:`LiveSession` options (``rate_hz``, ``stream_every``, ``watchdog_s``,
             ``interrupt_after_s``, ``stream``, ``max_catch_up``, ``observe``).
     """
@@ -180,12 +186,15 @@ class SessionProcess:
         *,
         on_trial_end: Callable[[TrialResult], None] | None = None,
         executor: Executor | None = None,
+        on_ticks: Callable[[TickChunk], None] | None = None,
         **options: Any,
     ) -> None:
         self.session_id = session_id
         self.on_trial_end = on_trial_end
+        self.on_ticks = on_ticks
         self._own_executor = executor is None
         self.executor = executor or ThreadPoolExecutor(max_workers=1, thread_name_prefix="live-results")
+        self._lane = SerialLane(self.executor)
         self.options = options
         self.rate_hz = float(options.get("rate_hz", 100.0))
         self.tick_s = 1.0 / self.rate_hz
@@ -215,7 +224,8 @@ class SessionProcess:
         parent, child = context.Pipe(duplex=True)
         self._conn = parent
         self._process = context.Process(
-            target=_child_main, args=(child, self.session_id, self.options), name=f"live-{self.session_id[:12]}",
+            target=_child_main, args=(child, self.session_id, self.options, self.on_ticks is not None),
+            name=f"live-{self.session_id[:12]}",
             daemon=True,
         )
         self._process.start()
@@ -285,14 +295,22 @@ class SessionProcess:
                 future = self._calls.get(call_id)
                 if future is not None:
                     future.set_result((ok, value))
+            elif kind == "ticks":
+                self._lane.submit(functools.partial(self._deliver_ticks, message[1]))
             elif kind == "trial_end":
-                self.executor.submit(self._deliver, message[1])
+                self._lane.submit(functools.partial(self._deliver, message[1]))
             elif kind == "stopped":
                 break
         self._stopped.set()
         for future in list(self._calls.values()):
             if not future.done():
                 future.set_result((False, LiveSessionError(f"session {self.session_id!r} has stopped")))
+
+    def _deliver_ticks(self, chunk: TickChunk) -> None:
+        try:
+            self.on_ticks(chunk)
+        except Exception as exc:  # noqa: BLE001 - reported on the dashboard
+            self._local_error = f"saving ticks failed: {exc!r}"
 
     def _deliver(self, result: TrialResult) -> None:
         saved = True

@@ -24,7 +24,7 @@ import numpy as np
 from sqlalchemy.exc import OperationalError
 from sqlalchemy.orm import Session
 
-from server.live.trial import TrialResult, TrialSpec
+from server.live.trial import TickChunk, TrialResult, TrialSpec
 from server.protocols import ParticipantPlan, Protocol, Step, from_snapshot, resolve_checkpoint
 from server.protocols.plan import BlockPlan
 from server.services import runs
@@ -145,27 +145,43 @@ STORE_FIRST_WAIT_S = 0.25
 STORE_MAX_WAIT_S = 15.0
 
 
-def store_result_until_saved(
-    session_factory: Callable[[], Session],
-    trial_id: int,
-    result: TrialResult,
+def until_saved(
+    store: Callable[[], None],
     *,
     attempts: int = STORE_ATTEMPTS,
     first_wait_s: float = STORE_FIRST_WAIT_S,
     sleep: Callable[[float], None] = time.sleep,
 ) -> None:
-    """:func:`store_result`, tried again while the database is locked or unreachable
-    (``OperationalError``), up to ``attempts`` times with doubling waits. Each try is idempotent, so
-    what an earlier try stored is not stored twice. The last failure is raised: the participant's
-    HUD then says that saving failed."""
+    """Call ``store`` (an idempotent write) again while the database is locked or unreachable
+    (``OperationalError``), up to ``attempts`` times with doubling waits. The last failure is
+    raised: for a trial result the participant's HUD then says that saving failed."""
     for attempt in range(1, attempts + 1):
         try:
-            store_result(session_factory, trial_id, result)
+            store()
             return
         except OperationalError:
             if attempt == attempts:
                 raise
             sleep(min(first_wait_s * 2 ** (attempt - 1), STORE_MAX_WAIT_S))
+
+
+def store_result_until_saved(session_factory: Callable[[], Session], trial_id: int, result: TrialResult, **retry) -> None:
+    """:func:`store_result` with retries (see :func:`until_saved` for ``retry``); each try is
+    idempotent, so what an earlier try stored is not stored twice."""
+    until_saved(lambda: store_result(session_factory, trial_id, result), **retry)
+
+
+def store_ticks_until_saved(session_factory: Callable[[], Session], trial_id: int, chunk: TickChunk) -> None:
+    """Store one chunk of a running trial's ticks as tick batch ``chunk.seq``, with retries; a
+    chunk for an attempt that is no longer running (a newer visit flagged it) is dropped."""
+
+    def store() -> None:
+        with session_factory() as db:
+            trial = runs.trial_by_id(db, trial_id)
+            if trial.status == "running":
+                runs.append_ticks(db, trial, chunk.seq, {name: np.asarray(v) for name, v in chunk.ticks.items()})
+
+    until_saved(store)
 
 
 def store_result(session_factory: Callable[[], Session], trial_id: int, result: TrialResult) -> None:
@@ -185,7 +201,7 @@ def store_result(session_factory: Callable[[], Session], trial_id: int, result: 
             return  # a newer visit already flagged it (the browser reconnected first)
         ticks = result.ticks
         n = len(ticks.get("t", ()))
-        for seq, start in enumerate(range(0, n, TICK_BATCH)):
+        for seq, start in enumerate(range(0, n, TICK_BATCH), start=result.first_tick_batch):
             batch = {name: np.asarray(values[start : start + TICK_BATCH]) for name, values in ticks.items()}
             runs.append_ticks(db, trial, seq, batch)
         if result.interrupted:

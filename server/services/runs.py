@@ -395,6 +395,27 @@ def interrupt_trial(db: Session, trial: Trial, *, timing: Mapping[str, Any] | No
     return trial
 
 
+def interrupt_abandoned(db: Session) -> list[Trial]:
+    """At server start: flag every attempt still ``running`` (its server stopped without ending it,
+    by a crash or a kill) as interrupted, with the trial time of its last stored tick as its
+    duration, and end the visits left open. Returns the flagged attempts.
+
+    Only for a server's start: no live session of this database may be running."""
+    with committing(db):
+        now = utcnow()
+        flagged = list(db.scalars(select(Trial).where(Trial.status == "running").order_by(Trial.id)))
+        for trial in flagged:
+            last_tick = db.scalar(select(func.max(TickBatch.t_end)).where(TickBatch.trial_id == trial.id))
+            trial.status = "interrupted"
+            trial.end_reason = "server_stop"
+            trial.duration_s = float(last_tick or 0.0)
+            trial.ended_at = now
+        for visit in db.scalars(select(ParticipantSession).where(ParticipantSession.ended_at.is_(None))):
+            visit.ended_at = now
+            visit.end_reason = "server_stop"
+    return flagged
+
+
 def trial_by_id(db: Session, trial_id: int) -> Trial:
     """The trial row ``trial_id``; raises ``LookupError`` when there is none."""
     trial = db.get(Trial, trial_id)

@@ -22,7 +22,7 @@ from server.core.config import Settings
 from server.live.contract import SessionHandle
 from server.live.manager import SessionManager
 from server.live.recording import DemoRecorder
-from server.live.trial import TrialResult
+from server.live.trial import TickChunk, TrialResult
 from server.services import participation, runs
 from server.storage.tables import Participant
 
@@ -95,6 +95,7 @@ class WebRuntime:
             session = self.manager.get_or_create(
                 participant_session_key(participant.id),
                 on_trial_end=self._store_callback(participant.id),
+                on_ticks=self._ticks_callback(participant.id),
                 observe=bool(participant.simulated),  # the observation a simulated participant acts on
             )
             binding = self.bindings.setdefault(participant.id, ParticipantBinding(participant.id, session))
@@ -168,6 +169,15 @@ class WebRuntime:
             if binding is not None:
                 binding.trial_id = None
             participation.store_result_until_saved(self.session_factory, trial_id, result)
+
+        return store
+
+    def _ticks_callback(self, participant_id: int) -> Callable[[TickChunk], None]:
+        def store(chunk: TickChunk) -> None:
+            binding = self.bindings.get(participant_id)
+            trial_id = binding.trial_id if binding is not None else None
+            if trial_id is not None:
+                participation.store_ticks_until_saved(self.session_factory, trial_id, chunk)
 
         return store
 

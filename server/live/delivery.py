@@ -1,0 +1,49 @@
+"""Deliveries of one session in the order they were made, on an executor shared by many sessions.
+
+A session hands on tick chunks during a trial and its result at the end. On a shared pool two of
+them could run at once and the result could be stored before the last chunk, or a chunk after an
+interrupted attempt was closed. :class:`SerialLane` keeps them in order without a thread per session.
+"""
+
+from __future__ import annotations
+
+import collections
+import threading
+from collections.abc import Callable
+from concurrent.futures import Executor
+
+
+class SerialLane:
+    """Runs submitted calls one after another, in submission order, on ``executor``.
+
+    A call's exception is not raised anywhere: each call reports its own failures.
+    """
+
+    def __init__(self, executor: Executor) -> None:
+        self._executor = executor
+        self._queue: collections.deque[Callable[[], None]] = collections.deque()
+        self._lock = threading.Lock()
+        self._draining = False
+
+    def submit(self, call: Callable[[], None]) -> None:
+        with self._lock:
+            self._queue.append(call)
+            if self._draining:
+                return
+            self._draining = True
+        try:
+            self._executor.submit(self._drain)
+        except RuntimeError:  # the executor has shut down: run here rather than lose it
+            self._drain()
+
+    def _drain(self) -> None:
+        while True:
+            with self._lock:
+                if not self._queue:
+                    self._draining = False
+                    return
+                call = self._queue.popleft()
+            try:
+                call()
+            except Exception:  # noqa: BLE001 - the call has reported it (see the class docstring)
+                pass
