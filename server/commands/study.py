@@ -1,5 +1,5 @@
 """Study subcommands: ``protocol validate``, ``study create|list|show|enrolment``, ``enroll``,
-``export``, ``db upgrade`` and ``user create|password``.
+``export``, ``db upgrade|grant-app-role`` and ``user create|password``.
 
 Every command that touches a database takes ``--db URL`` (default: ``TELEOP_DATABASE_URL``, else the
 embedded ``sqlite:///data/teleop-study.db``). ``postgresql://`` URLs are accepted as written.
@@ -135,6 +135,18 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     _add_db(p)
     p.set_defaults(func=cmd_db_upgrade)
+    p = db_sub.add_parser(
+        "grant-app-role",
+        help="let a PostgreSQL role run the server without owning the tables",
+        description=(
+            "Run as the database's owner, after every db upgrade: grant the existing role ROLE what "
+            "the server needs (read and write the study tables, only add to the audit log, own "
+            "nothing), then serve with that role in the database URL. See server/storage/roles.py."
+        ),
+    )
+    p.add_argument("role", metavar="ROLE", help="the server's PostgreSQL role (it must exist)")
+    _add_db(p)
+    p.set_defaults(func=cmd_db_grant_app_role)
 
     # user create
     user = subparsers.add_parser("user", help="manage accounts", description="Manage experimenter accounts.")
@@ -395,6 +407,20 @@ def cmd_db_upgrade(args: argparse.Namespace) -> int:
     revision = upgrade(url)
     shown = normalize_url(url).render_as_string(hide_password=True)
     print(f"database {shown} is at revision {revision}" + (" (head)" if revision == head_revision() else ""))
+    return 0
+
+
+def cmd_db_grant_app_role(args: argparse.Namespace) -> int:
+    from server.storage import make_engine
+    from server.storage.roles import grant_app_role
+
+    engine = make_engine(_settings(args).resolved_database_url)
+    try:
+        for statement in grant_app_role(engine, args.role):
+            print(statement)
+    finally:
+        engine.dispose()
+    print(f"role {args.role!r} may now run the server; it cannot change or delete the audit log")
     return 0
 
 
