@@ -17,7 +17,7 @@ from starlette.websockets import WebSocketDisconnect
 from server.live.input import encode_input
 from server.services import accounts
 from server.sim.demos import load_demos
-from server.storage.tables import Trial
+from server.storage.tables import AuditEntry, Trial
 from tests.test_web_participant import ORIGIN, PROTOCOL, pass_intro, participant_row, status_until
 from tests.e2e.support import build_app, create_study, make_settings
 
@@ -111,6 +111,15 @@ def test_live_status_shows_the_real_condition_and_input_and_controls_work(dash):
     with app.state.session_factory() as db:
         trial = db.scalars(select(Trial).where(Trial.participant_id == participant.id)).one()
         assert (trial.status, trial.end_reason) == ("completed", "aborted")
+        # The experimenter's controls are in the audit log (the refused ones are not).
+        audited = db.execute(
+            select(AuditEntry.actor, AuditEntry.action, AuditEntry.study_id, AuditEntry.detail)
+            .where(AuditEntry.action.like("live.%")).order_by(AuditEntry.id)
+        ).all()
+        assert [tuple(row) for row in audited] == [
+            ("user:erin", "live.reset", participant.study_id, {"participant": participant.code}),
+            ("user:erin", "live.abort", participant.study_id, {"participant": participant.code}),
+        ]
 
 
 def test_demonstrations_recorded_in_the_browser_feed_training(dash):

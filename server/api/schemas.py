@@ -42,6 +42,14 @@ class UserCreate(Body):
     password: Annotated[str, StringConstraints(min_length=10, max_length=1024)]
 
 
+class PasswordUpdate(Body):
+    password: Annotated[str, StringConstraints(min_length=10, max_length=1024)]
+
+
+class TokensRevoked(Public):
+    revoked: int
+
+
 class UserPublic(Public):
     id: int
     username: str

@@ -176,6 +176,15 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--username", required=True, help="the account")
     _add_password_options(p)
     p.set_defaults(func=cmd_user_password)
+    for action, text in (
+        ("disable", "Disable an account: it can no longer log in, and its login tokens are revoked (audited)."),
+        ("enable", "Enable a disabled account again (audited)."),
+        ("revoke-tokens", "Log an account out everywhere: revoke every login token it holds (audited)."),
+    ):
+        p = user_sub.add_parser(action, help=text.split(":")[0].split(" (")[0].lower(), description=text)
+        _add_db(p)
+        p.add_argument("--username", required=True, help="the account")
+        p.set_defaults(func=cmd_user_access, user_action=action)
 
 
 # --- helpers ------------------------------------------------------------------------------------
@@ -407,6 +416,20 @@ def cmd_db_upgrade(args: argparse.Namespace) -> int:
     revision = upgrade(url)
     shown = normalize_url(url).render_as_string(hide_password=True)
     print(f"database {shown} is at revision {revision}" + (" (head)" if revision == head_revision() else ""))
+    return 0
+
+
+def cmd_user_access(args: argparse.Namespace) -> int:
+    from server.services import accounts, audit
+
+    actor = audit.cli_actor()
+    with _Database(_settings(args).resolved_database_url) as db:
+        if args.user_action == "revoke-tokens":
+            revoked = accounts.revoke_tokens(db, username=args.username, actor=actor)
+            print(f"revoked {revoked} login token(s) of {args.username!r}")
+        else:
+            accounts.set_active(db, username=args.username, active=args.user_action == "enable", actor=actor)
+            print(f"account {args.username!r} {args.user_action}d")
     return 0
 
 

@@ -60,17 +60,51 @@ def create_user(db: Session, *, username: str, role: Role, password: str, actor:
 
 
 def set_password(db: Session, *, username: str, password: str, actor: str) -> User:
-    """Replace an account's password and revoke its login tokens."""
+    """Replace an account's password and revoke its login tokens (audited)."""
     password_hash = hash_password(password)
     with committing(db):
-        user = db.scalar(select(User).where(User.username == username))
-        if user is None:
-            raise NotFoundError(f"no user {username!r}")
+        user = _account(db, username)
         user.password_hash = password_hash
-        for token in db.scalars(select(AuthToken).where(AuthToken.user_id == user.id, AuthToken.revoked_at.is_(None))):
-            token.revoked_at = utcnow()
-        audit.record(db, actor=actor, action="user.password", username=username)
+        revoked = _revoke_all(db, user)
+        audit.record(db, actor=actor, action="user.password", username=username, tokens_revoked=revoked)
     return user
+
+
+def set_active(db: Session, *, username: str, active: bool, actor: str) -> User:
+    """Disable an account (its login tokens are revoked and it can no longer log in) or enable it
+    again (audited either way)."""
+    with committing(db):
+        user = _account(db, username)
+        user.is_active = active
+        revoked = 0 if active else _revoke_all(db, user)
+        audit.record(
+            db, actor=actor, action="user.enable" if active else "user.disable", username=username,
+            tokens_revoked=revoked,
+        )
+    return user
+
+
+def revoke_tokens(db: Session, *, username: str, actor: str) -> int:
+    """Log an account out everywhere: every login token it holds stops working (audited). Returns
+    how many were revoked."""
+    with committing(db):
+        revoked = _revoke_all(db, _account(db, username))
+        audit.record(db, actor=actor, action="user.revoke_tokens", username=username, tokens_revoked=revoked)
+    return revoked
+
+
+def _account(db: Session, username: str) -> User:
+    user = db.scalar(select(User).where(User.username == username))
+    if user is None:
+        raise NotFoundError(f"no user {username!r}")
+    return user
+
+
+def _revoke_all(db: Session, user: User) -> int:
+    tokens = list(db.scalars(select(AuthToken).where(AuthToken.user_id == user.id, AuthToken.revoked_at.is_(None))))
+    for token in tokens:
+        token.revoked_at = utcnow()
+    return len(tokens)
 
 
 def create_development_admin(db: Session, *, username: str = "admin") -> str | None:
@@ -118,6 +152,18 @@ def authenticate(db: Session, *, username: str, password: str) -> User:
     if not password_matches(user, password):
         raise AuthenticationError("wrong username or password")
     return user
+
+
+def record_login(db: Session, user: User, *, client: str, succeeded: bool) -> None:
+    """Audit a login attempt on an existing account (``auth.login`` or ``auth.login_failed``, with
+    the client address). Attempts on unknown usernames are not recorded: they name no account,
+    may hold a mistyped password, and would let anyone grow the append-only log."""
+    with committing(db):
+        audit.record(
+            db, actor=f"user:{user.username}" if succeeded else f"client:{client[:64]}",
+            action="auth.login" if succeeded else "auth.login_failed",
+            username=user.username, client=client[:64],
+        )
 
 
 class LoginThrottle:
@@ -200,6 +246,8 @@ class LoginThrottle:
         self.check(username, client)
         user = await anyio.to_thread.run_sync(functools.partial(find_account, db, username=username))
         matches = await anyio.to_thread.run_sync(password_matches, user, password, limiter=self._password_slots())
+        if user is not None:
+            await anyio.to_thread.run_sync(functools.partial(record_login, db, user, client=client, succeeded=matches))
         if not matches:
             self.failed(username, client)
             raise AuthenticationError("wrong username or password")

@@ -6,8 +6,10 @@ from fastapi import Request
 from fastapi.responses import JSONResponse, RedirectResponse, Response
 from starlette.requests import HTTPConnection
 
-from server.api.deps import cookie_user
-from server.storage.tables import User
+from server.api.deps import actor_of, cookie_user
+from server.services import audit
+from server.services._tx import committing
+from server.storage.tables import Participant, User
 from server.web.rendering import origin_allowed, read_form, render
 from server.web.runtime import WebRuntime
 
@@ -51,6 +53,18 @@ def control_user(request: Request) -> tuple[User | None, Response | None]:
     if user.role not in CONTROL_ROLES:
         return None, forbidden(f"role {user.role!r} may not do this; needs admin or experimenter")
     return user, None
+
+
+def audit_live_action(request: Request, user: User, action: str, participant_id: int) -> None:
+    """Record an experimenter's action on a participant's live session (``live.abort``,
+    ``live.reset``) in the audit log, under the participant's study and pseudonymous code."""
+    with runtime_of(request).session_factory() as db, committing(db):
+        participant = db.get(Participant, participant_id)
+        audit.record(
+            db, actor=actor_of(user), action=f"live.{action}",
+            study_id=participant.study_id if participant is not None else None,
+            participant=participant.code if participant is not None else None,
+        )
 
 
 def page(name: str, user: User, **context) -> Response:

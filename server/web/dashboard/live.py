@@ -15,6 +15,7 @@ from server.storage.tables import Participant
 from server.web.dashboard.access import (
     CONTROL_ROLES,
     TITLE,
+    audit_live_action,
     control_user,
     login_redirect,
     page,
@@ -90,7 +91,7 @@ def live_status(participant_id: RowId, request: Request) -> Response:
 
 @router.post("/live/{participant_id}/{action}")
 def live_control(participant_id: RowId, action: str, request: Request) -> Response:
-    _user_row, refused = control_user(request)
+    user, refused = control_user(request)
     if refused is not None:
         return refused
     session = _live_session(request, participant_id)
@@ -105,6 +106,7 @@ def live_control(participant_id: RowId, action: str, request: Request) -> Respon
             return JSONResponse({"detail": f"unknown action {action!r}; actions: abort, reset"}, status_code=404)
     except LiveSessionError as exc:
         return JSONResponse({"detail": str(exc)}, status_code=409)
+    audit_live_action(request, user, action, participant_id)
     return JSONResponse({"ok": True, "action": action})
 
 
