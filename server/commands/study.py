@@ -1,5 +1,5 @@
 """Study subcommands: ``protocol validate|schema``, ``study create|list|show|enrolment``, ``enroll``,
-``export``, ``db upgrade`` and ``user create``.
+``export``, ``db upgrade|grant-app-role`` and ``user create|password``.
 
 Every command that touches a database takes ``--db URL`` (default: ``TELEOP_DATABASE_URL``, else the
 embedded ``sqlite:///data/teleop-study.db``). ``postgresql://`` URLs are accepted as written.
@@ -146,6 +146,18 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     _add_db(p)
     p.set_defaults(func=cmd_db_upgrade)
+    p = db_sub.add_parser(
+        "grant-app-role",
+        help="let a PostgreSQL role run the server without owning the tables",
+        description=(
+            "Run as the database's owner, after every db upgrade: grant the existing role ROLE what "
+            "the server needs (read and write the study tables, only add to the audit log, own "
+            "nothing), then serve with that role in the database URL. See server/storage/roles.py."
+        ),
+    )
+    p.add_argument("role", metavar="ROLE", help="the server's PostgreSQL role (it must exist)")
+    _add_db(p)
+    p.set_defaults(func=cmd_db_grant_app_role)
 
     # user create
     user = subparsers.add_parser("user", help="manage accounts", description="Manage experimenter accounts.")
@@ -161,13 +173,49 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     _add_db(p)
     p.add_argument("--username", required=True, help="3-64 letters, digits or . _ @ -")
     p.add_argument("--role", required=True, choices=["admin", "experimenter", "analyst"], help="the account's role")
-    group = p.add_mutually_exclusive_group()
-    group.add_argument("--password", default=None, help="the password (at least 10 characters)")
-    group.add_argument("--password-stdin", action="store_true", help="read the password from standard input")
+    _add_password_options(p)
     p.set_defaults(func=cmd_user_create)
+    p = user_sub.add_parser(
+        "password",
+        help="set an account's password",
+        description=(
+            "Replace an account's password and revoke its login tokens (audited). Without --password "
+            "(or --password-stdin) a random password is generated and printed once."
+        ),
+    )
+    _add_db(p)
+    p.add_argument("--username", required=True, help="the account")
+    _add_password_options(p)
+    p.set_defaults(func=cmd_user_password)
+    for action, text in (
+        ("disable", "Disable an account: it can no longer log in, and its login tokens are revoked (audited)."),
+        ("enable", "Enable a disabled account again (audited)."),
+        ("revoke-tokens", "Log an account out everywhere: revoke every login token it holds (audited)."),
+    ):
+        p = user_sub.add_parser(action, help=text.split(":")[0].split(" (")[0].lower(), description=text)
+        _add_db(p)
+        p.add_argument("--username", required=True, help="the account")
+        p.set_defaults(func=cmd_user_access, user_action=action)
 
 
 # --- helpers ------------------------------------------------------------------------------------
+
+
+def _add_password_options(parser: argparse.ArgumentParser) -> None:
+    group = parser.add_mutually_exclusive_group()
+    group.add_argument("--password", default=None, help="the password (at least 10 characters)")
+    group.add_argument("--password-stdin", action="store_true", help="read the password from standard input")
+
+
+def _password_of(args: argparse.Namespace) -> tuple[str, bool]:
+    """The password the options give, and whether it was generated (then it is printed once)."""
+    from server.security import new_password
+
+    if args.password_stdin:
+        return sys.stdin.readline().rstrip("\r\n"), False
+    if args.password is not None:
+        return args.password, False
+    return new_password(), True
 
 
 def _settings(args: argparse.Namespace):
@@ -397,20 +445,53 @@ def cmd_db_upgrade(args: argparse.Namespace) -> int:
     return 0
 
 
-def cmd_user_create(args: argparse.Namespace) -> int:
-    from server.security import new_password
+def cmd_user_access(args: argparse.Namespace) -> int:
     from server.services import accounts, audit
 
-    generated = False
-    if args.password_stdin:
-        password = sys.stdin.readline().rstrip("\r\n")
-    elif args.password is not None:
-        password = args.password
-    else:
-        password, generated = new_password(), True
+    actor = audit.cli_actor()
+    with _Database(_settings(args).resolved_database_url) as db:
+        if args.user_action == "revoke-tokens":
+            revoked = accounts.revoke_tokens(db, username=args.username, actor=actor)
+            print(f"revoked {revoked} login token(s) of {args.username!r}")
+        else:
+            accounts.set_active(db, username=args.username, active=args.user_action == "enable", actor=actor)
+            print(f"account {args.username!r} {args.user_action}d")
+    return 0
+
+
+def cmd_db_grant_app_role(args: argparse.Namespace) -> int:
+    from server.storage import make_engine
+    from server.storage.roles import grant_app_role
+
+    engine = make_engine(_settings(args).resolved_database_url)
+    try:
+        for statement in grant_app_role(engine, args.role):
+            print(statement)
+    finally:
+        engine.dispose()
+    print(f"role {args.role!r} may now run the server; it cannot change or delete the audit log")
+    return 0
+
+
+def cmd_user_create(args: argparse.Namespace) -> int:
+    from server.services import accounts, audit
+
+    password, generated = _password_of(args)
     with _Database(_settings(args).resolved_database_url) as db:
         user = accounts.create_user(db, username=args.username, role=args.role, password=password, actor=audit.cli_actor())
         print(f"created {user.role} account {user.username!r}")
+    if generated:
+        print(f"password (shown once): {password}")
+    return 0
+
+
+def cmd_user_password(args: argparse.Namespace) -> int:
+    from server.services import accounts, audit
+
+    password, generated = _password_of(args)
+    with _Database(_settings(args).resolved_database_url) as db:
+        accounts.set_password(db, username=args.username, password=password, actor=audit.cli_actor())
+        print(f"password of {args.username!r} changed; its login tokens are revoked")
     if generated:
         print(f"password (shown once): {password}")
     return 0

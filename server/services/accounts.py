@@ -2,12 +2,14 @@
 
 Roles: ``admin`` (everything, including accounts), ``experimenter`` (create and change studies,
 enrol, export), ``analyst`` (read studies and progress, export). The first admin comes from
-``teleop-study user create --role admin`` (or, in development mode, from ``serve``).
+``teleop-study user create --role admin`` (or, in development mode on an empty database, from
+``serve``).
 """
 
 from __future__ import annotations
 
 import datetime as dt
+import functools
 import math
 import re
 import threading
@@ -16,6 +18,8 @@ from collections import deque
 from collections.abc import Callable
 from typing import Literal
 
+import anyio
+import anyio.to_thread
 from sqlalchemy import select
 from sqlalchemy.orm import Session
 
@@ -56,41 +60,110 @@ def create_user(db: Session, *, username: str, role: Role, password: str, actor:
 
 
 def set_password(db: Session, *, username: str, password: str, actor: str) -> User:
-    """Replace an account's password and revoke its login tokens."""
+    """Replace an account's password and revoke its login tokens (audited)."""
     password_hash = hash_password(password)
     with committing(db):
-        user = db.scalar(select(User).where(User.username == username))
-        if user is None:
-            raise NotFoundError(f"no user {username!r}")
+        user = _account(db, username)
         user.password_hash = password_hash
-        for token in db.scalars(select(AuthToken).where(AuthToken.user_id == user.id, AuthToken.revoked_at.is_(None))):
-            token.revoked_at = utcnow()
-        audit.record(db, actor=actor, action="user.password", username=username)
+        revoked = _revoke_all(db, user)
+        audit.record(db, actor=actor, action="user.password", username=username, tokens_revoked=revoked)
     return user
 
 
-def ensure_development_admin(db: Session, *, username: str = "admin") -> str:
-    """Create the account ``username`` (role admin) or give it a new random password; returns it.
+def set_active(db: Session, *, username: str, active: bool, actor: str) -> User:
+    """Disable an account (its login tokens are revoked and it can no longer log in) or enable it
+    again (audited either way)."""
+    with committing(db):
+        user = _account(db, username)
+        user.is_active = active
+        revoked = 0 if active else _revoke_all(db, user)
+        audit.record(
+            db, actor=actor, action="user.enable" if active else "user.disable", username=username,
+            tokens_revoked=revoked,
+        )
+    return user
 
-    Only for development mode: ``serve`` prints the password once at start.
-    """
+
+def revoke_tokens(db: Session, *, username: str, actor: str) -> int:
+    """Log an account out everywhere: every login token it holds stops working (audited). Returns
+    how many were revoked."""
+    with committing(db):
+        revoked = _revoke_all(db, _account(db, username))
+        audit.record(db, actor=actor, action="user.revoke_tokens", username=username, tokens_revoked=revoked)
+    return revoked
+
+
+def _account(db: Session, username: str) -> User:
+    user = db.scalar(select(User).where(User.username == username))
+    if user is None:
+        raise NotFoundError(f"no user {username!r}")
+    return user
+
+
+def _revoke_all(db: Session, user: User) -> int:
+    tokens = list(db.scalars(select(AuthToken).where(AuthToken.user_id == user.id, AuthToken.revoked_at.is_(None))))
+    for token in tokens:
+        token.revoked_at = utcnow()
+    return len(tokens)
+
+
+def create_development_admin(db: Session, *, username: str = "admin") -> str | None:
+    """Create the account ``username`` (role admin) with a random password, which is returned, on a
+    database that has no account yet; None (and nothing changed) when any account exists.
+
+    Only for development mode: ``serve`` prints the password once. An existing account's password
+    is never replaced."""
+    with committing(db):
+        has_accounts = db.scalar(select(User.id).limit(1)) is not None
+    if has_accounts:
+        return None
     password = new_password()
-    if db.scalar(select(User).where(User.username == username)) is None:
-        create_user(db, username=username, role="admin", password=password, actor="serve:development")
-    else:
-        set_password(db, username=username, password=password, actor="serve:development")
+    create_user(db, username=username, role="admin", password=password, actor="serve:development")
     return password
 
 
-def authenticate(db: Session, *, username: str, password: str) -> User:
-    """The active account with these credentials; otherwise :class:`AuthenticationError`."""
-    user = db.scalar(select(User).where(User.username == username))
+#: Password checks (scrypt: 32 MiB and about 0.15 s each) that run at once; further logins wait for
+#: a slot without holding a worker thread, so a login flood cannot starve the participant pages.
+CONCURRENT_PASSWORD_CHECKS = 2
+
+
+def find_account(db: Session, *, username: str) -> User | None:
+    """The account named ``username`` (None if there is none), read in a transaction that has ended
+    when this returns: on SQLite every transaction holds the write lock, and the password check
+    that follows is slow, so it must run outside any transaction."""
+    with committing(db):
+        return db.scalar(select(User).where(User.username == username))
+
+
+def password_matches(user: User | None, password: str) -> bool:
+    """Whether ``user`` is an active account with this password. Without an account the check costs
+    the same time, so unknown usernames are not revealed by timing. Runs no database statement."""
     if user is None:
         dummy_verify(password)
-        raise AuthenticationError("wrong username or password")
-    if not verify_password(password, user.password_hash) or not user.is_active:
+        return False
+    return verify_password(password, user.password_hash) and user.is_active
+
+
+def authenticate(db: Session, *, username: str, password: str) -> User:
+    """The active account with these credentials; otherwise :class:`AuthenticationError`.
+
+    No transaction is open while the password is checked (see :func:`find_account`)."""
+    user = find_account(db, username=username)
+    if not password_matches(user, password):
         raise AuthenticationError("wrong username or password")
     return user
+
+
+def record_login(db: Session, user: User, *, client: str, succeeded: bool) -> None:
+    """Audit a login attempt on an existing account (``auth.login`` or ``auth.login_failed``, with
+    the client address). Attempts on unknown usernames are not recorded: they name no account,
+    may hold a mistyped password, and would let anyone grow the append-only log."""
+    with committing(db):
+        audit.record(
+            db, actor=f"user:{user.username}" if succeeded else f"client:{client[:64]}",
+            action="auth.login" if succeeded else "auth.login_failed",
+            username=user.username, client=client[:64],
+        )
 
 
 class LoginThrottle:
@@ -105,6 +178,8 @@ class LoginThrottle:
         max_failures: Failed attempts allowed within the window.
         window_s: The window, in [s].
         clock: Monotonic clock in [s].
+        max_keys: Most (username, address) records kept; the quietest go first.
+        concurrent_checks: Password checks that run at once (see :meth:`authenticate`).
     """
 
     def __init__(
@@ -113,6 +188,7 @@ class LoginThrottle:
         window_s: float = 900.0,
         clock: Callable[[], float] = time.monotonic,
         max_keys: int = 10_000,
+        concurrent_checks: int = CONCURRENT_PASSWORD_CHECKS,
     ):
         self.max_failures = max_failures
         self.window_s = window_s
@@ -120,6 +196,8 @@ class LoginThrottle:
         self._clock = clock
         self._lock = threading.Lock()
         self._failures: dict[tuple[str, str], deque[float]] = {}
+        self.concurrent_checks = concurrent_checks
+        self._limiter: anyio.CapacityLimiter | None = None
 
     def _recent(self, key: tuple[str, str], now: float) -> deque[float]:
         failures = self._failures.get(key, deque())
@@ -159,16 +237,28 @@ class LoginThrottle:
         with self._lock:
             self._failures.pop((username.lower(), client), None)
 
-    def authenticate(self, db: Session, *, username: str, password: str, client: str) -> User:
-        """:func:`authenticate`, refused while paused, with the outcome recorded."""
+    async def authenticate(self, db: Session, *, username: str, password: str, client: str) -> User:
+        """:func:`authenticate` for an async route, refused while paused, with the outcome recorded.
+
+        The account is read on a worker thread and the transaction ended; then the password is
+        checked on a worker thread too, at most :data:`CONCURRENT_PASSWORD_CHECKS` at once. Logins
+        beyond those wait here, on the event loop, not on a worker thread."""
         self.check(username, client)
-        try:
-            user = authenticate(db, username=username, password=password)
-        except AuthenticationError:
+        user = await anyio.to_thread.run_sync(functools.partial(find_account, db, username=username))
+        matches = await anyio.to_thread.run_sync(password_matches, user, password, limiter=self._password_slots())
+        if user is not None:
+            await anyio.to_thread.run_sync(functools.partial(record_login, db, user, client=client, succeeded=matches))
+        if not matches:
             self.failed(username, client)
-            raise
+            raise AuthenticationError("wrong username or password")
         self.succeeded(username, client)
         return user
+
+    def _password_slots(self) -> anyio.CapacityLimiter:
+        # Made on first use, inside the event loop that serves the logins.
+        if self._limiter is None:
+            self._limiter = anyio.CapacityLimiter(self.concurrent_checks)
+        return self._limiter
 
 
 def issue_token(db: Session, user: User, *, ttl_s: float) -> tuple[str, AuthToken]:

@@ -7,7 +7,9 @@ from fastapi.responses import JSONResponse, RedirectResponse, Response
 from sqlalchemy.orm import Session
 from starlette.requests import HTTPConnection
 
-from server.api.deps import cookie_user
+from server.api.deps import actor_of, cookie_user
+from server.services import audit
+from server.services._tx import committing
 from server.storage.tables import Participant, Study, User
 from server.web.rendering import origin_allowed, read_form, render
 from server.web.runtime import WebRuntime
@@ -63,6 +65,18 @@ def control_page_user(request: Request) -> tuple[User | None, Response | None]:
         return None, render("message.html", status_code=403, title=TITLE, heading="Not for your role",
                             message=f"Role {user.role!r} may not open this page; it needs admin or experimenter.")
     return user, None
+
+
+def audit_live_action(request: Request, user: User, action: str, participant_id: int) -> None:
+    """Record an experimenter's action on a participant's live session (``live.abort``,
+    ``live.reset``) in the audit log, under the participant's study and pseudonymous code."""
+    with runtime_of(request).session_factory() as db, committing(db):
+        participant = db.get(Participant, participant_id)
+        audit.record(
+            db, actor=actor_of(user), action=f"live.{action}",
+            study_id=participant.study_id if participant is not None else None,
+            participant=participant.code if participant is not None else None,
+        )
 
 
 def page(name: str, user: User, **context) -> Response:

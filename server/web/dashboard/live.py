@@ -15,6 +15,7 @@ from server.live.trial import LiveSessionError
 from server.services.enrolment import plan_of
 from server.web.dashboard.access import (
     CONTROL_ROLES,
+    audit_live_action,
     page,
     participant_access,
     runtime_of,
@@ -94,7 +95,7 @@ def live_status(participant_id: RowId, request: Request) -> Response:
 @router.post("/live/{participant_id}/{action}")
 def live_control(participant_id: RowId, action: str, request: Request) -> Response:
     with runtime_of(request).session_factory() as db:
-        _user, _participant, refused = participant_access(request, db, participant_id, control=True)
+        user, _participant, refused = participant_access(request, db, participant_id, control=True)
     if refused is not None:
         return refused
     session = _live_session(request, participant_id)
@@ -111,6 +112,7 @@ def live_control(participant_id: RowId, action: str, request: Request) -> Respon
             return JSONResponse({"detail": f"unknown action {action!r}; actions: abort, reset"}, status_code=404)
     except LiveSessionError as exc:
         return JSONResponse({"detail": str(exc)}, status_code=409)
+    audit_live_action(request, user, action, participant_id)
     return JSONResponse({"ok": True, "action": action})
 
 
