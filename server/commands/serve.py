@@ -179,7 +179,7 @@ def startup_lines(settings: Settings, prepared: Prepared) -> list[str]:
         f"  database: {shown_db} (schema revision {prepared.revision})",
     ]
     if prepared.environment == "development":
-        lines.append("  mode: development (a fresh database on a loopback host; TELEOP_ENVIRONMENT=production turns it off)")
+        lines.append("  mode: development (loopback only; --environment production or TELEOP_ENVIRONMENT=production turns it off)")
         lines.append(f"  API documentation: {settings.base_url}/docs (its page loads Swagger UI from a CDN: needs network)")
     else:
         lines.append("  mode: production (no account is created or changed; no /docs)")
