@@ -26,8 +26,9 @@ import numpy as np
 import pandas as pd
 
 from analysis.design import AnalysisPlan, Comparison, metric_matches
-from analysis.participants import family_tests, is_paired, conover_friedman, friedman, participant_values, wilcoxon_signed_rank
-from analysis.stats import TESTS_COLUMNS, StatResult, StatSettings, compare_groups, mark_unused_post_hoc, summarize
+from analysis.participants import family_tests, is_paired, participant_values
+from analysis.stat_tests import StatTest, by_plan_name, stat_tests
+from analysis.stats import TESTS_COLUMNS, StatResult, StatSettings, compare_groups, run_omnibus, summarize
 
 #: The cohort label of pooled observations.
 POOLED = "pooled"
@@ -93,27 +94,29 @@ def _participant_tests(family: pd.DataFrame, groups: list[str], tests: list[str]
     design = "within" if paired else "between"
     n = int(table.notna().any(axis=1).sum())
     results: list[StatResult] = []
-    unpaired = [t for t in tests if t not in ("wilcoxon", "friedman_conover")]
+    unpaired = [t for t in tests if not by_plan_name(t).paired]
     if unpaired:
         results += compare_groups({g: table[g].dropna().to_numpy(dtype=float) for g in groups}, settings, unpaired)
-    for test in ("wilcoxon", "friedman_conover"):
-        if test not in tests:
-            continue
-        if not paired:
-            name = "wilcoxon" if test == "wilcoxon" else "friedman"
-            results.append(StatResult(name, groups[0] if name == "wilcoxon" else "all", groups[1] if name == "wilcoxon" else "",
-                                      method="not run", note="not every participant has every group, so there is nothing to pair"))
-        elif test == "wilcoxon":
-            if len(groups) != 2:
-                results.append(StatResult("wilcoxon", "all", "", method="not run", note=f"the signed-rank test pairs two groups, this comparison has {len(groups)}"))
-            else:
-                results.append(wilcoxon_signed_rank(table[groups[0]].to_numpy(), table[groups[1]].to_numpy(), group_a=groups[0], group_b=groups[1]))
-        else:
-            omnibus = friedman(table)
-            post_hoc = conover_friedman(table, adjust=settings.adjust) if math.isfinite(omnibus.p_value) else []
-            mark_unused_post_hoc(omnibus, post_hoc, settings.alpha, "Friedman")
-            results += [omnibus, *post_hoc]
+    for test in stat_tests(paired=True):
+        if test.plan_name and test.plan_name in tests:
+            results += _paired(test, table, groups, settings) if paired else [
+                _not_run(test, groups, "not every participant has every group, so there is nothing to pair")]
     return design, n, results
+
+
+def _paired(test: StatTest, table: pd.DataFrame, groups: list[str], settings: StatSettings) -> list[StatResult]:
+    """A paired test of the comparison's groups (participants as the rows of ``table``)."""
+    aligned = {g: table[g].to_numpy() for g in groups}
+    if test.kind == "omnibus":
+        return run_omnibus(test, aligned, settings)
+    if len(groups) != 2:
+        return [StatResult(test.name, "all", "", method="not run", note=f"{test.label} compares two groups, this comparison has {len(groups)}")]
+    return test.run(aligned, settings)
+
+
+def _not_run(test: StatTest, groups: list[str], note: str) -> StatResult:
+    group_a, group_b = (groups[0], groups[1]) if test.kind == "two_group" else ("all", "")
+    return StatResult(test.name, group_a, group_b, method="not run", note=note)
 
 
 def run_comparison(observations: pd.DataFrame, comparison: Comparison, settings: StatSettings = StatSettings(), *, ddof: int = 1) -> ComparisonResult:

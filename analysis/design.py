@@ -38,6 +38,7 @@ from typing import Annotated, Literal
 from pydantic import BaseModel, ConfigDict, Field, StringConstraints, ValidationError, field_validator, model_validator
 
 from analysis.errors import AnalysisError
+from analysis.stat_tests import Unit, plan_names
 from server.kernel.errors import validation_problems
 
 Identifier = Annotated[str, StringConstraints(pattern=r"^[a-z][a-z0-9_]{0,62}$")]
@@ -49,12 +50,12 @@ TRIAL_METRICS: tuple[str, ...] = (
 )
 _TRIAL_PATTERNS = (re.compile(r"^mode_\d+_time_s$"), re.compile(r"^outcome\.(\*|[a-z0-9_]+)$"))
 
-#: Tests a comparison may name, by unit. ``kruskal_dunn`` is Kruskal-Wallis then Dunn's test on
-#: every pair; ``friedman_conover`` is Friedman then Conover's test (paired designs only).
-TRIAL_TESTS: tuple[str, ...] = ("mann_whitney", "brunner_munzel", "mood_median", "welch_t", "kruskal_dunn")
-PARTICIPANT_TESTS: tuple[str, ...] = (*TRIAL_TESTS, "wilcoxon", "friedman_conover")
-ComparisonTest = Literal["mann_whitney", "brunner_munzel", "mood_median", "welch_t", "kruskal_dunn", "wilcoxon", "friedman_conover"]
-Unit = Literal["trial", "participant"]
+#: Tests a comparison may name, by unit: the registered tests' plan names
+#: (:attr:`analysis.stat_tests.StatTest.plan_name`). ``kruskal_dunn`` is Kruskal-Wallis then Dunn's
+#: test on every pair; ``friedman_conover`` is Friedman then Conover's test (paired designs only).
+TRIAL_TESTS: tuple[str, ...] = plan_names("trial")
+PARTICIPANT_TESTS: tuple[str, ...] = plan_names("participant")
+ComparisonTest = Literal[PARTICIPANT_TESTS]  # type: ignore[valid-type]
 
 
 class _Strict(BaseModel):

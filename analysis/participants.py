@@ -24,6 +24,7 @@ from __future__ import annotations
 import itertools
 import math
 import warnings
+from collections.abc import Mapping
 from dataclasses import asdict
 
 import numpy as np
@@ -31,17 +32,8 @@ import pandas as pd
 import scikit_posthocs
 from scipy import stats
 
-from analysis.stats import (
-    FAMILY_KEYS,
-    TESTS_COLUMNS,
-    StatResult,
-    StatSettings,
-    dunn,
-    kruskal_wallis,
-    mann_whitney,
-    mark_unused_post_hoc,
-    ordered_conditions,
-)
+from analysis.stat_tests import participant_default
+from analysis.stats import FAMILY_KEYS, TESTS_COLUMNS, StatResult, StatSettings, ordered_conditions, run_omnibus
 
 PARTICIPANT_TESTS_COLUMNS: tuple[str, ...] = (*TESTS_COLUMNS[:3], "unit", "design", "participants", *TESTS_COLUMNS[3:])
 
@@ -105,25 +97,34 @@ def conover_friedman(table: pd.DataFrame, *, adjust: str) -> list[StatResult]:
     return results
 
 
+# The registered functions (:mod:`analysis.stat_tests`) of the paired tests: aligned groups in, rows out.
+def run_wilcoxon(groups: Mapping[str, np.ndarray], settings: StatSettings) -> list[StatResult]:
+    (group_a, a), (group_b, b) = groups.items()
+    return [wilcoxon_signed_rank(a, b, group_a=group_a, group_b=group_b)]
+
+
+def run_friedman(groups: Mapping[str, np.ndarray], settings: StatSettings) -> list[StatResult]:
+    return [friedman(pd.DataFrame(dict(groups)))]
+
+
+def run_conover_friedman(groups: Mapping[str, np.ndarray], settings: StatSettings) -> list[StatResult]:
+    return conover_friedman(pd.DataFrame(dict(groups)), adjust=settings.adjust)
+
+
+def run_default(table: pd.DataFrame, conditions: list[str], settings: StatSettings, *, paired: bool) -> list[StatResult]:
+    """The registry's per-participant test for the family: a two-group test for two conditions, an
+    omnibus test with its post-hoc test for more; ``table`` has participants as rows."""
+    test = participant_default(paired=paired, groups=len(conditions))
+    groups = {c: table[c].to_numpy() if paired else table[c].dropna().to_numpy(dtype=float) for c in conditions}
+    return test.run(groups, settings) if test.kind == "two_group" else run_omnibus(test, groups, settings)
+
+
 def family_tests(family: pd.DataFrame, settings: StatSettings) -> tuple[str, int, list[StatResult]]:
     conditions = ordered_conditions(family["condition"])
     table = family.pivot_table(index="participant", columns="condition", values="value", aggfunc="mean")[conditions]
     if is_paired(table):
-        if len(conditions) == 2:
-            return "within", len(table), [wilcoxon_signed_rank(
-                table[conditions[0]].to_numpy(), table[conditions[1]].to_numpy(), group_a=conditions[0], group_b=conditions[1])]
-        omnibus = friedman(table)
-        post_hoc = conover_friedman(table, adjust=settings.adjust) if math.isfinite(omnibus.p_value) else []
-        mark_unused_post_hoc(omnibus, post_hoc, settings.alpha, "Friedman")
-        return "within", len(table), [omnibus, *post_hoc]
-    groups = {c: table[c].dropna().to_numpy(dtype=float) for c in conditions}
-    if len(conditions) == 2:
-        rows = [mann_whitney(groups[conditions[0]], groups[conditions[1]], group_a=conditions[0], group_b=conditions[1])]
-        return "between", int(table.notna().any(axis=1).sum()), rows
-    omnibus = kruskal_wallis(groups)
-    post_hoc = dunn(groups, adjust=settings.adjust)
-    mark_unused_post_hoc(omnibus, post_hoc, settings.alpha, "Kruskal-Wallis")
-    return "between", int(table.notna().any(axis=1).sum()), [omnibus, *post_hoc]
+        return "within", len(table), run_default(table, conditions, settings, paired=True)
+    return "between", int(table.notna().any(axis=1).sum()), run_default(table, conditions, settings, paired=False)
 
 
 def compare_participants(observations: pd.DataFrame, settings: StatSettings = StatSettings()) -> pd.DataFrame:

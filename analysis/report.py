@@ -8,7 +8,8 @@ from pathlib import Path
 import pandas as pd
 
 from analysis.labels import metric_label, metric_sort_key
-from analysis.stats import ADJUST_LABELS, TEST_LABELS, TEST_MARKS, significant
+from analysis.stat_tests import TEST_LABELS, TEST_MARKS, stat_tests
+from analysis.stats import ADJUST_LABELS, significant
 
 
 def _p(value: float) -> str:
@@ -78,17 +79,17 @@ def _significant_section(tests: pd.DataFrame, options) -> list[str]:
         return lines + ["No test reached significance.", ""]
     lines += [
         "One row per metric with a significant test. Pairs list each significant test by its letter "
-        "(W Mann-Whitney U, B Brunner-Munzel, M Mood's median, t Welch t, D Dunn) with its p_adjusted; "
+        f"({', '.join(f'{mark} {TEST_LABELS[test]}' for test, mark in TEST_MARKS.items())}) with its p_adjusted; "
         "KW is the Kruskal-Wallis p-value. tests.csv has every statistic.",
         "",
         "| Task | Cohort | Metric | KW p | Significant pairs |",
         "|:---|:---|:---|---:|:---|",
     ]
     for (task, cohort, metric), rows in sorted(hits.groupby(["task", "cohort", "metric"]), key=lambda item: (item[0][0], item[0][1], metric_sort_key(item[0][2]))):
-        kruskal = rows[rows["test"] == "kruskal"]
-        kw = _p(float(kruskal["p_value"].iloc[0])) if not kruskal.empty else ""
+        is_omnibus = rows["test"].isin([test.name for test in stat_tests(kind="omnibus")])
+        kw = _p(float(rows.loc[is_omnibus, "p_value"].iloc[0])) if is_omnibus.any() else ""
         pairs: dict[tuple[str, str], list[str]] = {}
-        for row in rows[rows["test"] != "kruskal"].itertuples(index=False):
+        for row in rows[~is_omnibus].itertuples(index=False):
             pairs.setdefault((row.group_a, row.group_b), []).append(f"{TEST_MARKS[row.test]} {_p(row.p_adjusted)}")
         text = "; ".join(f"{a} vs {b}: " + ", ".join(found) for (a, b), found in pairs.items())
         lines.append(f"| {task} | {cohort} | {metric_label(metric)} (`{metric}`) | {kw} | {text} |")

@@ -28,7 +28,6 @@ import re
 import warnings
 from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass
-from typing import Literal
 
 import numpy as np
 import pandas as pd
@@ -38,25 +37,7 @@ from statsmodels.stats.multitest import multipletests
 
 from analysis.options import ADJUST_LABELS
 from analysis.stat_settings import StatSettings
-
-TestName = Literal[
-    "mann_whitney", "brunner_munzel", "mood_median", "welch_t", "kruskal", "dunn",
-    "wilcoxon", "friedman", "conover_friedman",  # the per-participant, within-subject tests
-]
-PAIRWISE_TESTS: tuple[str, ...] = ("mann_whitney", "brunner_munzel", "mood_median", "welch_t")
-#: One-letter marks naming each test in the tables (as the thesis's W, B, M, t superscripts).
-TEST_MARKS: dict[str, str] = {"mann_whitney": "W", "brunner_munzel": "B", "mood_median": "M", "welch_t": "t", "dunn": "D"}
-TEST_LABELS: dict[str, str] = {
-    "mann_whitney": "Mann-Whitney U",
-    "brunner_munzel": "Brunner-Munzel",
-    "mood_median": "Mood's median test",
-    "welch_t": "Welch's t-test",
-    "kruskal": "Kruskal-Wallis",
-    "dunn": "Dunn's test",
-    "wilcoxon": "Wilcoxon signed-rank",
-    "friedman": "Friedman",
-    "conover_friedman": "Conover's test for Friedman",
-}
+from analysis.stat_tests import POST_HOC_OMNIBUS, StatTest, TestName, post_hoc_of, stat_tests
 
 TESTS_COLUMNS: tuple[str, ...] = (
     "task", "cohort", "metric", "test", "group_a", "group_b", "statistic", "p_value", "p_adjusted",
@@ -409,42 +390,75 @@ def adjust_pvalues(p_values: Sequence[float], method: str) -> tuple[np.ndarray, 
 def compare_groups(
     groups: Mapping[str, Sequence[float]], settings: StatSettings = StatSettings(), tests: Sequence[str] | None = None
 ) -> list[StatResult]:
-    """Every test of one family: the pairwise tests, then Kruskal-Wallis and Dunn for k ≥ 3.
+    """Every unpaired test of one family: the two-group tests, then the omnibus tests with their post-hoc tests.
 
     Args:
         groups: Condition name -> observations (NaN are dropped), in display order.
         settings: Test settings.
-        tests: Only these: names of :data:`PAIRWISE_TESTS`, and ``kruskal_dunn`` for Kruskal-Wallis
-            then Dunn (at any number of groups). Default: every pairwise test, and Kruskal-Wallis
-            with Dunn for three groups or more.
+        tests: Only these plan names (:attr:`StatTest.plan_name`): two-group tests, and an omnibus
+            test with its post-hoc test ("kruskal_dunn") at any number of groups. Default: every
+            ``trial_default`` test, the omnibus ones at three groups or more.
     """
     names = list(groups)
-    pairs = list(itertools.combinations(names, 2))
     results: list[StatResult] = []
-    for test in PAIRWISE_TESTS if tests is None else [t for t in PAIRWISE_TESTS if t in tests]:
-        rows = []
-        for a, b in pairs:
-            if test == "mann_whitney":
-                rows.append(mann_whitney(groups[a], groups[b], group_a=a, group_b=b))
-            elif test == "brunner_munzel":
-                rows.append(brunner_munzel(groups[a], groups[b], group_a=a, group_b=b, settings=settings))
-            elif test == "mood_median":
-                rows.append(mood_median(groups[a], groups[b], group_a=a, group_b=b))
-            else:
-                rows.append(welch_t(groups[a], groups[b], group_a=a, group_b=b, alpha=settings.alpha))
-        adjusted, how = adjust_pvalues([row.p_value for row in rows], settings.adjust)
-        for row, p_adj in zip(rows, adjusted):
-            row.p_adjusted = float(p_adj)
-            if math.isfinite(row.p_value):
-                row.method = f"{row.method}; {how}"
-        results.extend(rows)
-    if (len(names) >= 3) if tests is None else ("kruskal_dunn" in tests and len(names) >= 2):
-        omnibus = kruskal_wallis(groups)
-        results.append(omnibus)
-        post_hoc = dunn(groups, adjust=settings.adjust)
-        mark_unused_post_hoc(omnibus, post_hoc, settings.alpha, "Kruskal-Wallis")
-        results.extend(post_hoc)
+    for test in stat_tests(kind="two_group", paired=False):
+        if test.trial_default if tests is None else test.plan_name in tests:
+            results.extend(_every_pair(test, groups, names, settings))
+    for test in stat_tests(kind="omnibus", paired=False):
+        if (test.trial_default and len(names) >= 3) if tests is None else (test.plan_name in tests and len(names) >= 2):
+            results.extend(run_omnibus(test, groups, settings))
     return results
+
+
+def _every_pair(test: StatTest, groups: Mapping[str, Sequence[float]], names: list[str], settings: StatSettings) -> list[StatResult]:
+    """A two-group test on every pair of groups, its p-values adjusted over the pairs."""
+    rows = [row for a, b in itertools.combinations(names, 2) for row in test.run({a: groups[a], b: groups[b]}, settings)]
+    adjusted, how = adjust_pvalues([row.p_value for row in rows], settings.adjust)
+    for row, p_adj in zip(rows, adjusted):
+        row.p_adjusted = float(p_adj)
+        if math.isfinite(row.p_value):
+            row.method = f"{row.method}; {how}"
+    return rows
+
+
+def run_omnibus(test: StatTest, groups: Mapping[str, Sequence[float]], settings: StatSettings) -> list[StatResult]:
+    """An omnibus test, then its post-hoc test on every pair (each row noting when the omnibus test
+    is not significant; none when the omnibus test has no p-value and ``post_hoc_needs_p``)."""
+    [omnibus] = test.run(groups, settings)
+    post_hoc = [] if test.post_hoc_needs_p and not math.isfinite(omnibus.p_value) else post_hoc_of(test).run(groups, settings)
+    mark_unused_post_hoc(omnibus, post_hoc, settings.alpha, test.label)
+    return [omnibus, *post_hoc]
+
+
+def _pair(groups: Mapping[str, Sequence[float]]) -> dict:
+    """The two groups of a two-group test as the keyword arguments of its function."""
+    (group_a, a), (group_b, b) = groups.items()
+    return {"a": a, "b": b, "group_a": group_a, "group_b": group_b}
+
+
+# The registered functions (:mod:`analysis.stat_tests`): groups and settings in, rows out.
+def run_mann_whitney(groups: Mapping[str, Sequence[float]], settings: StatSettings) -> list[StatResult]:
+    return [mann_whitney(**_pair(groups))]
+
+
+def run_brunner_munzel(groups: Mapping[str, Sequence[float]], settings: StatSettings) -> list[StatResult]:
+    return [brunner_munzel(**_pair(groups), settings=settings)]
+
+
+def run_mood_median(groups: Mapping[str, Sequence[float]], settings: StatSettings) -> list[StatResult]:
+    return [mood_median(**_pair(groups))]
+
+
+def run_welch_t(groups: Mapping[str, Sequence[float]], settings: StatSettings) -> list[StatResult]:
+    return [welch_t(**_pair(groups), alpha=settings.alpha)]
+
+
+def run_kruskal_wallis(groups: Mapping[str, Sequence[float]], settings: StatSettings) -> list[StatResult]:
+    return [kruskal_wallis(groups)]
+
+
+def run_dunn(groups: Mapping[str, Sequence[float]], settings: StatSettings) -> list[StatResult]:
+    return dunn(groups, adjust=settings.adjust)
 
 
 def ordered_conditions(values: pd.Series) -> list[str]:
@@ -478,10 +492,6 @@ def compare_conditions(observations: pd.DataFrame, settings: StatSettings = Stat
                 rows.append({"task": task, "cohort": cohort, "metric": metric, **asdict(result)})
     frame = pd.DataFrame(rows, columns=list(TESTS_COLUMNS))
     return frame
-
-
-#: Each post-hoc test and the omnibus test of its family that must be significant for it to count.
-POST_HOC_OMNIBUS: dict[str, str] = {"dunn": "kruskal", "conover_friedman": "friedman"}
 
 
 def mark_unused_post_hoc(omnibus: StatResult, post_hoc: list[StatResult], alpha: float, label: str) -> None:

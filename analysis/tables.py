@@ -7,7 +7,7 @@
   "mean ± std".
 
 Significance marks are superscripts naming the test whose ``p_adjusted`` is below alpha (see
-:data:`analysis.stats.TEST_MARKS`: W Mann-Whitney U, B Brunner-Munzel, M Mood's median, t Welch t,
+:data:`analysis.stat_tests.TEST_MARKS`: W Mann-Whitney U, B Brunner-Munzel, M Mood's median, t Welch t,
 D Dunn after a significant Kruskal-Wallis). With two conditions the mark goes on the metric, as in
 the thesis; with three or more it goes on each condition and lists the conditions it differs from by
 their number, or ``A`` when it differs from all others. The LaTeX uses ``booktabs``.
@@ -22,9 +22,11 @@ from dataclasses import dataclass
 import pandas as pd
 
 from analysis.labels import SECTIONS, is_survey_metric, metric_label, metric_sort_key, section_of
-from analysis.stats import ADJUST_LABELS, TEST_MARKS, ordered_conditions
+from analysis.stat_tests import TEST_MARKS
+from analysis.stats import ADJUST_LABELS, ordered_conditions
 
-MARK_ORDER: tuple[str, ...] = ("mann_whitney", "brunner_munzel", "mood_median", "welch_t", "dunn")
+#: The tests that mark a table, in the order of their letters: the registered tests with a mark.
+MARK_ORDER: tuple[str, ...] = tuple(TEST_MARKS)
 STAT_COLUMNS: tuple[tuple[str, str], ...] = (
     ("mean", "Mean"), ("median", "Median"), ("std", "StdDev"), ("min", "Min"), ("max", "Max"),
     ("q1", "Q1"), ("q3", "Q3"), ("count", "Count"),

@@ -45,6 +45,10 @@ class Registry(Generic[T]):
         except (KeyError, TypeError):
             raise UnknownNameError(self.kind, name, self._entries) from None
 
+    def values(self) -> list[T]:
+        """The registered objects in registration order."""
+        return list(self._entries.values())
+
     def names(self) -> list[str]:
         return sorted(self._entries)
 
