@@ -21,33 +21,10 @@ from typing import ClassVar
 import mujoco
 import numpy as np
 
-from server.sim.builders import (
-    SubtaskLatch,
-    add_fixture_box,
-    add_free_box,
-    add_outline,
-    body_yaw,
-    ee_yaw,
-    fingers_touch,
-    geoms_of_bodies,
-    grasp_yaw,
-    is_grasped,
-    jittered_pose,
-    set_free_pose,
-    table_reset_reason,
-    top_down_rotation,
-    touching,
-    yaw_quat,
-)
+from server.sim.builders import add_fixture_box, add_outline, fingers_touch, geoms_of_bodies, is_grasped, touching
 from server.sim.robots import RobotInfo
-from server.sim.tasks.base import (
-    FELL_OFF_Z,
-    SceneHandles,
-    Task,
-    TaskStatus,
-    Waypoint,
-    register_task,
-)
+from server.sim.tasks._table_objects import TableObjectsTask, add_block
+from server.sim.tasks.base import SceneHandles, TaskStatus, Waypoint, register_task
 from server.sim.tasks.pick_place import pick_and_place_plan
 
 CUBE_HALF = 0.02  # [m]
@@ -66,7 +43,7 @@ _CARRY_Z = 0.21  # [m] tool centre while carrying: the cube's bottom clears the 
 
 
 @register_task
-class Barrier(Task):
+class Barrier(TableObjectsTask):
     """Carry a cube over a barrier onto a raised platform without touching the barrier."""
 
     name = "barrier"
@@ -94,29 +71,16 @@ class Barrier(Task):
             half_size=(PLATFORM_HALF, PLATFORM_HALF, PLATFORM_HEIGHT / 2),
             rgba=(0.35, 0.62, 0.48, 1.0),
         )
-        add_free_box(
-            spec,
-            "cube",
-            pos=(START_XY[0], START_XY[1], CUBE_HALF),
-            half_size=(CUBE_HALF,) * 3,
-            rgba=(0.98, 0.78, 0.25, 1.0),
-            mass=0.08,
-        )
+        add_block(spec, "cube", center=(START_XY[0], START_XY[1], CUBE_HALF), half=CUBE_HALF, rgba=(0.98, 0.78, 0.25, 1.0))
 
     def bind(self, handles: SceneHandles) -> None:
         super().bind(handles)
-        m = handles.model
-        self._cube_id = m.body("cube").id
-        self._cube_geoms = geoms_of_bodies(m, [self._cube_id])
-        self._barrier_geoms = frozenset({m.geom("barrier").id})
-        self._table_geoms = frozenset({m.geom("table").id})
-        self._robot_geoms = geoms_of_bodies(m, handles.arm_body_ids)
-        self._latch = SubtaskLatch(self.subtask_names)
+        [self._cube_id], [self._cube_geoms] = self._object_ids, self._object_geoms
+        self._barrier_geoms = frozenset({handles.model.geom("barrier").id})
+        self._robot_geoms = geoms_of_bodies(handles.model, handles.arm_body_ids)
 
     def reset(self, data: mujoco.MjData, rng: np.random.Generator) -> None:
-        self._latch.clear()
-        x, y, yaw = jittered_pose(rng, START_XY, xy_jitter=XY_JITTER, yaw_jitter=YAW_JITTER)
-        set_free_pose(self.h.model, data, "cube", (x, y, CUBE_HALF), yaw_quat(yaw))
+        self.place_objects(data, rng, [("cube", START_XY, CUBE_HALF)], xy_jitter=XY_JITTER, yaw_jitter=YAW_JITTER)
 
     def on_platform(self, data: mujoco.MjData) -> bool:
         """The cube rests on the platform top (centre over it, one half-side above it), released."""
@@ -129,32 +93,27 @@ class Barrier(Task):
         """``collision_barrier`` when the robot or the cube touches the barrier, else the table rules."""
         if touching(data, self._robot_geoms | self._cube_geoms, self._barrier_geoms):
             return "collision_barrier"
-        return table_reset_reason(
-            self.h, object_body_ids=[self._cube_id], table_geoms=self._table_geoms, fell_off_z=FELL_OFF_Z
-        )
+        return self.table_rules()
 
     def evaluate(self, data: mujoco.MjData) -> TaskStatus:
         grasped = is_grasped(self.h, self._cube_geoms)
         past = data.xpos[self._cube_id][1] > BARRIER_HALF_THICKNESS + CUBE_HALF
         success = self.on_platform(data)
-        subtasks = self._latch.update({"grasp": grasped, "over_barrier": grasped and past, "place": success})
-        return TaskStatus(
-            subtasks=subtasks,
+        return self.latched_status(
+            {"grasp": grasped, "over_barrier": grasped and past, "place": success},
             success=success,
-            outcome=self._latch.outcome(success),
             involuntary_reset=self.involuntary_reset(data),
         )
 
     def expert_plan(self, data: mujoco.MjData, rng: np.random.Generator) -> list[Waypoint]:
         """Top-down grasp aligned with the cube's faces, rise well above the wall, carry across,
         set the cube on the platform. ``rng`` moves the drop spot by up to ±1 cm."""
-        x, y, _ = data.xpos[self._cube_id]
-        yaw = grasp_yaw(body_yaw(data, self._cube_id), ee_yaw(self.h))
+        (x, y, _), rotation = self.top_down_grasp(data, self._cube_id)
         gx, gy = np.asarray(PLATFORM_CENTER) + rng.uniform(-0.01, 0.01, size=2)
         return pick_and_place_plan(
             pick=(x, y, CUBE_HALF),
             place=(gx, gy, PLATFORM_HEIGHT + CUBE_HALF + 0.004),
-            rotation=top_down_rotation(yaw),
+            rotation=rotation,
             carry_z=_CARRY_Z,
             hover_z=_HOVER_Z,
             retreat_z=_CARRY_Z,

@@ -26,31 +26,19 @@ import mujoco
 import numpy as np
 
 from server.sim.builders import (
-    SubtaskLatch,
     add_cross,
     add_free_cylinder,
     add_marker,
     add_visual,
     ee_yaw,
     fingers_touch,
-    geoms_of_bodies,
     is_grasped,
-    jittered_pose,
-    set_free_pose,
-    table_reset_reason,
     tilt_cos,
     top_down_rotation,
-    yaw_quat,
 )
 from server.sim.robots import RobotInfo
-from server.sim.tasks.base import (
-    FELL_OFF_Z,
-    SceneHandles,
-    Task,
-    TaskStatus,
-    Waypoint,
-    register_task,
-)
+from server.sim.tasks._table_objects import TableObjectsTask
+from server.sim.tasks.base import SceneHandles, TaskStatus, Waypoint, register_task
 
 START_XY = (0.42, -0.15)  # [m] centre of the X
 GOAL_XY = (0.42, 0.15)  # [m] centre of the goal ring
@@ -69,7 +57,7 @@ _CARRY_CLEARANCE = 0.05  # bottle bottom above the table while carried
 
 
 @register_task
-class PickPlace(Task):
+class PickPlace(TableObjectsTask):
     """Move a bottle from a marked X to another marked spot on the table."""
 
     name = "pick_place"
@@ -120,16 +108,11 @@ class PickPlace(Task):
 
     def bind(self, handles: SceneHandles) -> None:
         super().bind(handles)
-        m = handles.model
-        self._bottle_id = m.body("bottle").id
-        self._bottle_geoms = geoms_of_bodies(m, [self._bottle_id])
-        self._table_geoms = frozenset({m.geom("table").id})
-        self._latch = SubtaskLatch(self.subtask_names)
+        [self._bottle_id], [self._bottle_geoms] = self._object_ids, self._object_geoms
 
     def reset(self, data: mujoco.MjData, rng: np.random.Generator) -> None:
-        self._latch.clear()
-        x, y, yaw = jittered_pose(rng, START_XY, xy_jitter=XY_JITTER, yaw_jitter=YAW_JITTER)
-        set_free_pose(self.h.model, data, "bottle", (x, y, BOTTLE_HALF_HEIGHT), yaw_quat(yaw))
+        start = [("bottle", START_XY, BOTTLE_HALF_HEIGHT)]
+        self.place_objects(data, rng, start, xy_jitter=XY_JITTER, yaw_jitter=YAW_JITTER)
 
     def placed(self, data: mujoco.MjData) -> bool:
         """The bottle stands upright on the goal spot, resting on the table, out of the gripper."""
@@ -143,18 +126,11 @@ class PickPlace(Task):
         grasped = is_grasped(self.h, self._bottle_geoms)
         bottom = data.xpos[self._bottle_id][2] - BOTTLE_HALF_HEIGHT
         success = self.placed(data)
-        subtasks = self._latch.update(
-            {"grasp": grasped, "lift": grasped and bottom >= LIFT_HEIGHT, "place": success}
-        )
-        reason = table_reset_reason(
-            self.h, object_body_ids=[self._bottle_id], table_geoms=self._table_geoms, fell_off_z=FELL_OFF_Z
-        )
         goal_distance = float(np.hypot(*(data.xpos[self._bottle_id][:2] - np.asarray(GOAL_XY))))
-        return TaskStatus(
-            subtasks=subtasks,
+        return self.latched_status(
+            {"grasp": grasped, "lift": grasped and bottom >= LIFT_HEIGHT, "place": success},
             success=success,
-            outcome=self._latch.outcome(success),
-            involuntary_reset=reason,
+            involuntary_reset=self.table_rules(),
             metrics={"goal_distance_m": goal_distance},
         )
 

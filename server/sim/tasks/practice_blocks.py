@@ -26,31 +26,10 @@ from typing import ClassVar
 import mujoco
 import numpy as np
 
-from server.sim.builders import (
-    SubtaskLatch,
-    add_free_box,
-    add_outline,
-    body_yaw,
-    ee_yaw,
-    fingers_touch,
-    geoms_of_bodies,
-    grasp_yaw,
-    is_grasped,
-    jittered_pose,
-    set_free_pose,
-    table_reset_reason,
-    top_down_rotation,
-    yaw_quat,
-)
+from server.sim.builders import add_outline, fingers_touch, is_grasped
 from server.sim.robots import RobotInfo
-from server.sim.tasks.base import (
-    FELL_OFF_Z,
-    SceneHandles,
-    Task,
-    TaskStatus,
-    Waypoint,
-    register_task,
-)
+from server.sim.tasks._table_objects import TableObjectsTask, add_block
+from server.sim.tasks.base import TaskStatus, Waypoint, register_task
 from server.sim.tasks.pick_place import pick_and_place_plan
 
 BLOCK_HALF = 0.02  # [m]
@@ -71,7 +50,7 @@ _CARRY_Z = 0.09  # [m] tool centre height while carrying (block bottom 7 cm abov
 
 
 @register_task
-class PracticeBlocks(Task):
+class PracticeBlocks(TableObjectsTask):
     """Pick three blocks and place them in the target area."""
 
     name = "practice_blocks"
@@ -86,30 +65,18 @@ class PracticeBlocks(Task):
             spec, "target_area", center=TARGET_CENTER, half_extent=TARGET_HALF, rgba=(0.3, 0.72, 0.42, 1.0)
         )
         for name, (x, y), _, rgba in BLOCKS:
-            add_free_box(
-                spec, name, pos=(x, y, BLOCK_HALF), half_size=(BLOCK_HALF,) * 3, rgba=rgba, mass=0.08
-            )
-
-    def bind(self, handles: SceneHandles) -> None:
-        super().bind(handles)
-        m = handles.model
-        self._block_ids = [m.body(name).id for name in self.object_names]
-        self._block_geoms = [geoms_of_bodies(m, [b]) for b in self._block_ids]
-        self._table_geoms = frozenset({m.geom("table").id})
-        self._latch = SubtaskLatch(self.subtask_names)
+            add_block(spec, name, center=(x, y, BLOCK_HALF), half=BLOCK_HALF, rgba=rgba)
 
     def reset(self, data: mujoco.MjData, rng: np.random.Generator) -> None:
-        self._latch.clear()
-        for name, xy, _, _ in BLOCKS:
-            x, y, yaw = jittered_pose(rng, xy, xy_jitter=XY_JITTER, yaw_jitter=YAW_JITTER)
-            set_free_pose(self.h.model, data, name, (x, y, BLOCK_HALF), yaw_quat(yaw))
+        starts = [(name, xy, BLOCK_HALF) for name, xy, _, _ in BLOCKS]
+        self.place_objects(data, rng, starts, xy_jitter=XY_JITTER, yaw_jitter=YAW_JITTER)
 
     def placed(self, data: mujoco.MjData) -> list[bool]:
         """Per block: centre inside the target area, released, resting at most one block high."""
         cx, cy = TARGET_CENTER
         hx, hy = TARGET_HALF
         flags = []
-        for body_id, geoms in zip(self._block_ids, self._block_geoms):
+        for body_id, geoms in zip(self._object_ids, self._object_geoms):
             x, y, z = data.xpos[body_id]
             inside = abs(x - cx) <= hx and abs(y - cy) <= hy
             low = z < 3 * BLOCK_HALF + 0.005
@@ -118,20 +85,12 @@ class PracticeBlocks(Task):
 
     def evaluate(self, data: mujoco.MjData) -> TaskStatus:
         n_placed = sum(self.placed(data))
-        grasped = any(is_grasped(self.h, geoms) for geoms in self._block_geoms)
+        grasped = any(is_grasped(self.h, geoms) for geoms in self._object_geoms)
         current = {"grasp": grasped}
         current.update({f"placed_{k}": n_placed >= k for k in range(1, len(BLOCKS) + 1)})
-        subtasks = self._latch.update(current)
         success = n_placed == len(BLOCKS)
-        reason = table_reset_reason(
-            self.h, object_body_ids=self._block_ids, table_geoms=self._table_geoms, fell_off_z=FELL_OFF_Z
-        )
-        return TaskStatus(
-            subtasks=subtasks,
-            success=success,
-            outcome=self._latch.outcome(success),
-            involuntary_reset=reason,
-            metrics={"blocks_placed": float(n_placed)},
+        return self.latched_status(
+            current, success=success, involuntary_reset=self.table_rules(), metrics={"blocks_placed": float(n_placed)}
         )
 
     def expert_plan(self, data: mujoco.MjData, rng: np.random.Generator) -> list[Waypoint]:
@@ -139,16 +98,14 @@ class PracticeBlocks(Task):
 
         ``rng`` moves each drop spot by up to ±4 mm.
         """
-        home_yaw = ee_yaw(self.h)
         plan: list[Waypoint] = []
-        for body_id, (_, _, spot, _) in zip(self._block_ids, BLOCKS):
-            x, y, _ = data.xpos[body_id]
-            yaw = grasp_yaw(body_yaw(data, body_id), home_yaw)
+        for body_id, (_, _, spot, _) in zip(self._object_ids, BLOCKS):
+            (x, y, _), rotation = self.top_down_grasp(data, body_id)
             sx, sy = np.asarray(spot) + rng.uniform(-0.004, 0.004, size=2)
             plan += pick_and_place_plan(
                 pick=(x, y, BLOCK_HALF),
                 place=(sx, sy, BLOCK_HALF + 0.004),
-                rotation=top_down_rotation(yaw),
+                rotation=rotation,
                 carry_z=_CARRY_Z,
                 hover_z=_HOVER_Z,
             )

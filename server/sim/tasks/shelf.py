@@ -26,34 +26,10 @@ from typing import ClassVar
 import mujoco
 import numpy as np
 
-from server.sim.builders import (
-    SubtaskLatch,
-    add_fixture_box,
-    add_free_box,
-    arm_touches,
-    arm_touches_except_fingers,
-    body_yaw,
-    ee_yaw,
-    fingers_touch,
-    geoms_of_bodies,
-    grasp_yaw,
-    is_grasped,
-    jittered_pose,
-    set_free_pose,
-    table_reset_reason,
-    top_down_rotation,
-    touching,
-    yaw_quat,
-)
+from server.sim.builders import add_fixture_box, arm_touches, arm_touches_except_fingers, fingers_touch, is_grasped, touching
 from server.sim.robots import RobotInfo
-from server.sim.tasks.base import (
-    FELL_OFF_Z,
-    SceneHandles,
-    Task,
-    TaskStatus,
-    Waypoint,
-    register_task,
-)
+from server.sim.tasks._table_objects import TableObjectsTask, add_block
+from server.sim.tasks.base import SceneHandles, TaskStatus, Waypoint, register_task
 from server.sim.tasks.pick_place import pick_and_place_plan
 
 CUBE_HALF = 0.02  # [m]
@@ -78,7 +54,7 @@ CARDBOARD = (0.78, 0.62, 0.42, 1.0)
 
 
 @register_task
-class Shelf(Task):
+class Shelf(TableObjectsTask):
     """Take a cube from a raised shelf and put it in an open box on the table."""
 
     name = "shelf"
@@ -123,29 +99,18 @@ class Shelf(Task):
                 half_size=(hx, hy, BOX_WALL_HEIGHT / 2),
                 rgba=CARDBOARD,
             )
-        add_free_box(
-            spec,
-            "cube",
-            pos=(CUBE_START_XY[0], CUBE_START_XY[1], SHELF_TOP + CUBE_HALF),
-            half_size=(CUBE_HALF,) * 3,
-            rgba=(0.3, 0.58, 0.86, 1.0),
-            mass=0.08,
-        )
+        add_block(spec, "cube", center=(*CUBE_START_XY, SHELF_TOP + CUBE_HALF), half=CUBE_HALF, rgba=(0.3, 0.58, 0.86, 1.0))
 
     def bind(self, handles: SceneHandles) -> None:
         super().bind(handles)
         m = handles.model
-        self._cube_id = m.body("cube").id
-        self._cube_geoms = geoms_of_bodies(m, [self._cube_id])
+        [self._cube_id], [self._cube_geoms] = self._object_ids, self._object_geoms
         self._board_geoms = frozenset({m.geom("shelf_board").id})
         self._post_geoms = frozenset({m.geom("shelf_post_left").id, m.geom("shelf_post_right").id})
-        self._table_geoms = frozenset({m.geom("table").id})
-        self._latch = SubtaskLatch(self.subtask_names)
 
     def reset(self, data: mujoco.MjData, rng: np.random.Generator) -> None:
-        self._latch.clear()
-        x, y, yaw = jittered_pose(rng, CUBE_START_XY, xy_jitter=XY_JITTER, yaw_jitter=YAW_JITTER)
-        set_free_pose(self.h.model, data, "cube", (x, y, SHELF_TOP + CUBE_HALF), yaw_quat(yaw))
+        start = [("cube", CUBE_START_XY, SHELF_TOP + CUBE_HALF)]
+        self.place_objects(data, rng, start, xy_jitter=XY_JITTER, yaw_jitter=YAW_JITTER)
 
     def in_box(self, data: mujoco.MjData) -> bool:
         """The cube's centre is inside the box, below the wall tops, and no pad touches it."""
@@ -158,21 +123,15 @@ class Shelf(Task):
         """``collision_shelf`` (see the module docstring), else the table rules."""
         if arm_touches(self.h, self._post_geoms) or arm_touches_except_fingers(self.h, self._board_geoms):
             return "collision_shelf"
-        return table_reset_reason(
-            self.h, object_body_ids=[self._cube_id], table_geoms=self._table_geoms, fell_off_z=FELL_OFF_Z
-        )
+        return self.table_rules()
 
     def evaluate(self, data: mujoco.MjData) -> TaskStatus:
         grasped = is_grasped(self.h, self._cube_geoms)
         off_board = not touching(data, self._cube_geoms, self._board_geoms)
         success = self.in_box(data)
-        subtasks = self._latch.update(
-            {"grasp": grasped, "off_shelf": grasped and off_board, "place": success}
-        )
-        return TaskStatus(
-            subtasks=subtasks,
+        return self.latched_status(
+            {"grasp": grasped, "off_shelf": grasped and off_board, "place": success},
             success=success,
-            outcome=self._latch.outcome(success),
             involuntary_reset=self.involuntary_reset(data),
         )
 
@@ -181,14 +140,13 @@ class Shelf(Task):
 
         ``rng`` moves the drop spot by up to ±1.5 cm.
         """
-        x, y, z = data.xpos[self._cube_id]
-        yaw = grasp_yaw(body_yaw(data, self._cube_id), ee_yaw(self.h))
+        (x, y, z), rotation = self.top_down_grasp(data, self._cube_id)
         gx, gy = np.asarray(BOX_CENTER) + rng.uniform(-0.015, 0.015, size=2)
         carry_z = z + _HOVER_ABOVE
         return pick_and_place_plan(
             pick=(x, y, z),
             place=(gx, gy, _RELEASE_Z),
-            rotation=top_down_rotation(yaw),
+            rotation=rotation,
             carry_z=carry_z,
             hover_z=carry_z,
             retreat_z=carry_z,
