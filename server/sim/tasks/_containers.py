@@ -693,6 +693,30 @@ def pour_plan(
     return plan
 
 
+def grasp_and_pour_plan(
+    cup_pos: np.ndarray,
+    here: np.ndarray,
+    current: np.ndarray,
+    *,
+    heading: float,
+    angle: float,
+    geometry: CupGeometry,
+    pour_target: np.ndarray,
+    carry_height: float,
+    lead: float,
+) -> list[Waypoint]:
+    """:func:`grasp_cup_plan` from the tool's pose (``here`` (3,) [m], ``current`` (3, 3)), lifting to
+    ``carry_height``, then :func:`pour_plan` towards ``pour_target`` (the tilted rim's centre, [m])."""
+    return grasp_cup_plan(
+        cup_pos, heading=heading, current_position=here, current_rotation=current, lift_to=carry_height
+    ) + pour_plan(pour_target, heading=heading, angle=angle, geometry=geometry, carry_height=carry_height, lead=lead)
+
+
+def tool_pose(handles: SceneHandles, data: mujoco.MjData) -> tuple[np.ndarray, np.ndarray]:
+    """A copy of the tool centre point (3,) [m] and of its orientation (3, 3) in ``data``."""
+    return data.site_xpos[handles.ee_site_id].copy(), data.site_xmat[handles.ee_site_id].reshape(3, 3).copy()
+
+
 def place_cup_plan(place_pos: np.ndarray, *, heading: float, carry_height: float) -> list[Waypoint]:
     """Carry a side-grasped upright cup over ``place_pos`` (where its bottom centre goes, [m]), set
     it down, open the fingers, back out along the approach and rise."""
@@ -804,3 +828,18 @@ def choose_heading(
         if rehearse(handles, make_plan(heading, home_position, home_rotation), avoid_geoms=avoid_geoms):
             return heading
     return candidates[0]
+
+
+def robot_heading(
+    cache: dict[str, float],
+    handles: SceneHandles,
+    make_plan: Callable[[float, np.ndarray, np.ndarray], list[Waypoint]],
+    *,
+    avoid_geoms: frozenset[int],
+) -> float:
+    """:func:`choose_heading` once per robot name, kept in ``cache``: a task's layout is fixed, so
+    the choice depends on the robot alone and is rehearsed once per process."""
+    robot = handles.robot.name
+    if robot not in cache:
+        cache[robot] = choose_heading(handles, make_plan, avoid_geoms=avoid_geoms)
+    return cache[robot]

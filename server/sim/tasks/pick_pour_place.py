@@ -219,30 +219,19 @@ class PickPourPlace(Task):
         cup position).
         """
         cup_pos, _ = self.cup.cup_pose(data)
-        here = data.site_xpos[self.h.ee_site_id].copy()
-        current = data.site_xmat[self.h.ee_site_id].reshape(3, 3).copy()
+        here, current = containers.tool_pose(self.h, data)
         angle = POUR_ANGLE + rng.uniform(-0.05, 0.05)
         drop = np.array([*BIN.centre, DROP_HEIGHT]) + np.append(rng.uniform(-0.01, 0.01, 2), 0.0)
         return self._plan(cup_pos, here, current, heading=self.heading(), angle=angle, drop=drop)
 
     def heading(self) -> float:
         """The side-grasp heading [rad] the expert uses on this scene's robot."""
-        robot = self.h.robot.name
-        if robot not in self._headings:
-            # The layout is fixed, so the choice depends on the robot alone: rehearse once per process.
-            self._headings[robot] = containers.choose_heading(
-                self.h,
-                lambda heading, here, current: self._plan(
-                    np.array([*BOX_CENTRE, BOX_TOP]),
-                    here,
-                    current,
-                    heading=heading,
-                    angle=POUR_ANGLE,
-                    drop=np.array([*BIN.centre, DROP_HEIGHT]),
-                ),
-                avoid_geoms=self._table_geoms | self._fixture_geoms,
-            )
-        return self._headings[robot]
+        def nominal(heading: float, here: np.ndarray, current: np.ndarray) -> list[Waypoint]:
+            cup_pos, drop = np.array([*BOX_CENTRE, BOX_TOP]), np.array([*BIN.centre, DROP_HEIGHT])
+            return self._plan(cup_pos, here, current, heading=heading, angle=POUR_ANGLE, drop=drop)
+
+        avoid = self._table_geoms | self._fixture_geoms
+        return containers.robot_heading(self._headings, self.h, nominal, avoid_geoms=avoid)
 
     def _plan(
         self,
@@ -254,24 +243,11 @@ class PickPourPlace(Task):
         angle: float,
         drop: np.ndarray,
     ) -> list[Waypoint]:
-        return (
-            containers.grasp_cup_plan(
-                cup_pos,
-                heading=heading,
-                current_position=here,
-                current_rotation=current,
-                lift_to=CARRY_HEIGHT,
-            )
-            + containers.pour_plan(
-                np.array([*CONTAINER.centre, POUR_RIM_HEIGHT]),
-                heading=heading,
-                angle=angle,
-                geometry=CUP,
-                carry_height=CARRY_HEIGHT,
-                lead=POUR_LEAD,
-            )
-            + self._finish_plan(heading, drop)
-        )
+        pour_target = np.array([*CONTAINER.centre, POUR_RIM_HEIGHT])
+        return containers.grasp_and_pour_plan(
+            cup_pos, here, current, heading=heading, angle=angle, geometry=CUP, pour_target=pour_target,
+            carry_height=CARRY_HEIGHT, lead=POUR_LEAD,
+        ) + self._finish_plan(heading, drop)
 
     def _finish_plan(self, heading: float, drop: np.ndarray) -> list[Waypoint]:
         """After the pour: carry the cup over the bin, open the fingers from ``drop``, rise."""

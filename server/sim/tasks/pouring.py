@@ -168,45 +168,22 @@ class Pouring(Task):
         cup position).
         """
         cup_pos, _ = self.cup.cup_pose(data)
-        here = data.site_xpos[self.h.ee_site_id].copy()
-        current = data.site_xmat[self.h.ee_site_id].reshape(3, 3).copy()
+        here, current = containers.tool_pose(self.h, data)
         angle = POUR_ANGLE + rng.uniform(-0.05, 0.05)
         return self._plan(cup_pos, here, current, heading=self.heading(), angle=angle)
 
     def heading(self) -> float:
         """The side-grasp heading [rad] the expert uses on this scene's robot."""
-        robot = self.h.robot.name
-        if robot not in self._headings:
-            # The layout is fixed, so the choice depends on the robot alone: rehearse once per process.
-            self._headings[robot] = containers.choose_heading(
-                self.h,
-                lambda heading, here, current: self._plan(
-                    np.array([*CUP_SPOT, 0.0]), here, current, heading=heading, angle=POUR_ANGLE
-                ),
-                avoid_geoms=self._avoid_geoms,
-            )
-        return self._headings[robot]
+        def nominal(heading: float, here: np.ndarray, current: np.ndarray) -> list[Waypoint]:
+            return self._plan(np.array([*CUP_SPOT, 0.0]), here, current, heading=heading, angle=POUR_ANGLE)
+
+        return containers.robot_heading(self._headings, self.h, nominal, avoid_geoms=self._avoid_geoms)
 
     def _plan(
         self, cup_pos: np.ndarray, here: np.ndarray, current: np.ndarray, *, heading: float, angle: float
     ) -> list[Waypoint]:
-        return (
-            containers.grasp_cup_plan(
-                cup_pos,
-                heading=heading,
-                current_position=here,
-                current_rotation=current,
-                lift_to=CARRY_HEIGHT,
-            )
-            + containers.pour_plan(
-                np.array([*BOWL.centre, POUR_RIM_HEIGHT]),
-                heading=heading,
-                angle=angle,
-                geometry=CUP,
-                carry_height=CARRY_HEIGHT,
-                lead=POUR_LEAD,
-            )
-            + containers.place_cup_plan(
-                np.array([*CUP_SPOT, 0.0]), heading=heading, carry_height=CARRY_HEIGHT
-            )
-        )
+        pour_target = np.array([*BOWL.centre, POUR_RIM_HEIGHT])
+        return containers.grasp_and_pour_plan(
+            cup_pos, here, current, heading=heading, angle=angle, geometry=CUP, pour_target=pour_target,
+            carry_height=CARRY_HEIGHT, lead=POUR_LEAD,
+        ) + containers.place_cup_plan(np.array([*CUP_SPOT, 0.0]), heading=heading, carry_height=CARRY_HEIGHT)
