@@ -141,12 +141,47 @@ def rpy_frame(xyz: tuple[float, float, float], rpy: tuple[float, float, float]) 
     return JointFrame(tuple(float(v) for v in xyz), tuple(float(v) for v in quat))
 
 
+#: Geom types of the arms' primitives.
+CYLINDER, BOX, CAPSULE = mujoco.mjtGeom.mjGEOM_CYLINDER, mujoco.mjtGeom.mjGEOM_BOX, mujoco.mjtGeom.mjGEOM_CAPSULE
+
+
 def arm_geom(body: mujoco.MjsBody, **kwargs) -> mujoco.MjsGeom:
     """Add a visual+collision primitive to an arm body with the arm's collision masks."""
     geom = body.add_geom(**kwargs)
     geom.contype = ARM_CONTYPE
     geom.conaffinity = ARM_CONAFFINITY
     return geom
+
+
+def gripper_arm_info(
+    name: str,
+    joints: list[str],
+    actuators: list[str],
+    bodies: list[str],
+    pads: list[str],
+    fingers: list[str],
+    *,
+    q_home: np.ndarray,
+    q_lower: np.ndarray,
+    q_upper: np.ndarray,
+    velocity_limit: np.ndarray,
+) -> RobotInfo:
+    """The :class:`RobotInfo` of an arm built as the built-in ones are: a ``robot_base`` body, the
+    joints, actuators and bodies of :func:`add_serial_chain`, a ``hand`` body and the pads and fingers
+    of :func:`add_parallel_gripper` (open at 0.04 m of travel, closed at 0). Limits in [rad], [rad/s]."""
+    return RobotInfo(
+        name=name,
+        joint_names=tuple(joints),
+        q_home=q_home.copy(),
+        q_lower=q_lower.copy(),
+        q_upper=q_upper.copy(),
+        velocity_limit=velocity_limit.copy(),
+        arm_actuators=tuple(actuators),
+        gripper_open_ctrl=0.04,
+        gripper_closed_ctrl=0.0,
+        finger_geoms=tuple(pads),
+        arm_bodies=("robot_base", *bodies, "hand", *fingers),
+    )
 
 
 def add_link_capsule(

@@ -19,11 +19,15 @@ import mujoco
 import numpy as np
 
 from server.sim.robots.base import (
+    BOX,
+    CAPSULE,
+    CYLINDER,
     RobotDefinition,
     RobotInfo,
     add_parallel_gripper,
     add_serial_chain,
     arm_geom,
+    gripper_arm_info,
     register_robot,
     rpy_frame,
 )
@@ -63,13 +67,7 @@ class Gen3Lite(RobotDefinition):
     def attach(self, spec: mujoco.MjSpec, parent: mujoco.MjsBody) -> RobotInfo:
         base = parent.add_body(name="robot_base")
         # The base column, from the table up to joint 1.
-        arm_geom(
-            base,
-            type=mujoco.mjtGeom.mjGEOM_CYLINDER,
-            pos=[0, 0, 0.055],
-            size=[0.05, 0.055, 0],
-            rgba=KINOVA_GREY,
-        )
+        arm_geom(base, type=CYLINDER, pos=[0, 0, 0.055], size=[0.05, 0.055, 0], rgba=KINOVA_GREY)
         frames = [rpy_frame(xyz, rpy) for xyz, rpy, *_ in GEN3_LITE_JOINTS]
         last, joints, actuators, bodies = add_serial_chain(
             spec,
@@ -84,20 +82,8 @@ class Gen3Lite(RobotDefinition):
         )
         # The end-effector link is the gripper base: a black body from the wrist to the finger roots.
         hand = last.add_body(name="hand", gravcomp=1.0)
-        arm_geom(
-            hand,
-            type=mujoco.mjtGeom.mjGEOM_CYLINDER,
-            pos=[0, 0, 0.03],
-            size=[0.035, 0.03, 0],
-            rgba=KINOVA_BLACK,
-        )
-        arm_geom(
-            hand,
-            type=mujoco.mjtGeom.mjGEOM_BOX,
-            pos=[0, 0, 0.067],
-            size=[0.02, 0.05, 0.008],
-            rgba=KINOVA_GREY,
-        )
+        arm_geom(hand, type=CYLINDER, pos=[0, 0, 0.03], size=[0.035, 0.03, 0], rgba=KINOVA_BLACK)
+        arm_geom(hand, type=BOX, pos=[0, 0, 0.067], size=[0.02, 0.05, 0.008], rgba=KINOVA_GREY)
         pads, fingers = add_parallel_gripper(
             spec,
             hand,
@@ -109,16 +95,7 @@ class Gen3Lite(RobotDefinition):
             rgba=KINOVA_GREY,
             pad_rgba=KINOVA_BLACK,
         )
-        return RobotInfo(
-            name=self.name,
-            joint_names=tuple(joints),
-            q_home=GEN3_LITE_Q_HOME.copy(),
-            q_lower=GEN3_LITE_Q_LOWER.copy(),
-            q_upper=GEN3_LITE_Q_UPPER.copy(),
-            velocity_limit=GEN3_LITE_VELOCITY_LIMIT.copy(),
-            arm_actuators=tuple(actuators),
-            gripper_open_ctrl=0.04,
-            gripper_closed_ctrl=0.0,
-            finger_geoms=tuple(pads),
-            arm_bodies=("robot_base", *bodies, "hand", *fingers),
+        return gripper_arm_info(
+            self.name, joints, actuators, bodies, pads, fingers, q_home=GEN3_LITE_Q_HOME, q_lower=GEN3_LITE_Q_LOWER,
+            q_upper=GEN3_LITE_Q_UPPER, velocity_limit=GEN3_LITE_VELOCITY_LIMIT,
         )

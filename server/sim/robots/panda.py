@@ -11,11 +11,15 @@ import mujoco
 import numpy as np
 
 from server.sim.robots.base import (
+    BOX,
+    CAPSULE,
+    CYLINDER,
     RobotDefinition,
     RobotInfo,
     add_parallel_gripper,
     add_serial_chain,
     arm_geom,
+    gripper_arm_info,
     modified_dh_frame,
     register_robot,
 )
@@ -36,6 +40,7 @@ PANDA_Q_UPPER = np.array([2.8973, 1.7628, 2.8973, -0.0698, 2.8973, 3.7525, 2.897
 PANDA_VELOCITY_LIMIT = np.array([2.175, 2.175, 2.175, 2.175, 2.61, 2.61, 2.61])
 # Gripper pointing down in front of the base: Franka's usual "ready" pose.
 PANDA_Q_HOME = np.array([0.0, -0.3, 0.0, -2.2, 0.0, 1.9, np.pi / 4])
+PANDA_WHITE = (0.92, 0.92, 0.94, 1.0)
 
 
 @register_robot
@@ -45,22 +50,10 @@ class Panda(RobotDefinition):
 
     def attach(self, spec: mujoco.MjSpec, parent: mujoco.MjsBody) -> RobotInfo:
         base = parent.add_body(name="robot_base")
-        arm_geom(
-            base,
-            type=mujoco.mjtGeom.mjGEOM_CYLINDER,
-            pos=[0, 0, 0.05],
-            size=[0.09, 0.05, 0],
-            rgba=(0.92, 0.92, 0.94, 1.0),
-        )
+        arm_geom(base, type=CYLINDER, pos=[0, 0, 0.05], size=[0.09, 0.05, 0], rgba=PANDA_WHITE)
         frames = [modified_dh_frame(a, d, alpha) for a, d, alpha in PANDA_DH]
         # Link 1's frame sits 0.333 m up; show the column from the base to it.
-        arm_geom(
-            base,
-            type=mujoco.mjtGeom.mjGEOM_CAPSULE,
-            fromto=[0, 0, 0.1, 0, 0, 0.28],
-            size=[0.06, 0, 0],
-            rgba=(0.92, 0.92, 0.94, 1.0),
-        )
+        arm_geom(base, type=CAPSULE, fromto=[0, 0, 0.1, 0, 0, 0.28], size=[0.06, 0, 0], rgba=PANDA_WHITE)
         last, joints, actuators, bodies = add_serial_chain(
             spec,
             base,
@@ -71,23 +64,11 @@ class Panda(RobotDefinition):
             kp=[6000.0] * 7,
         )
         # Joint 7's link carries the flange; the hand is rotated -45 deg about z as on the real arm.
-        arm_geom(
-            last,
-            type=mujoco.mjtGeom.mjGEOM_CYLINDER,
-            pos=[0, 0, PANDA_FLANGE_D / 2],
-            size=[0.04, PANDA_FLANGE_D / 2, 0],
-            rgba=(0.92, 0.92, 0.94, 1.0),
-        )
+        arm_geom(last, type=CYLINDER, pos=[0, 0, PANDA_FLANGE_D / 2], size=[0.04, PANDA_FLANGE_D / 2, 0], rgba=PANDA_WHITE)
         quat = np.zeros(4)
         mujoco.mju_axisAngle2Quat(quat, np.array([0.0, 0.0, 1.0]), -np.pi / 4)
         hand = last.add_body(name="hand", pos=[0, 0, PANDA_FLANGE_D], quat=quat, gravcomp=1.0)
-        arm_geom(
-            hand,
-            type=mujoco.mjtGeom.mjGEOM_BOX,
-            pos=[0, 0, 0.03],
-            size=[0.03, 0.1, 0.03],
-            rgba=(0.92, 0.92, 0.94, 1.0),
-        )
+        arm_geom(hand, type=BOX, pos=[0, 0, 0.03], size=[0.03, 0.1, 0.03], rgba=PANDA_WHITE)
         pads, fingers = add_parallel_gripper(
             spec,
             hand,
@@ -97,16 +78,7 @@ class Panda(RobotDefinition):
             finger_width=0.02,
             tcp_offset=0.1034,
         )
-        return RobotInfo(
-            name=self.name,
-            joint_names=tuple(joints),
-            q_home=PANDA_Q_HOME.copy(),
-            q_lower=PANDA_Q_LOWER.copy(),
-            q_upper=PANDA_Q_UPPER.copy(),
-            velocity_limit=PANDA_VELOCITY_LIMIT.copy(),
-            arm_actuators=tuple(actuators),
-            gripper_open_ctrl=0.04,
-            gripper_closed_ctrl=0.0,
-            finger_geoms=tuple(pads),
-            arm_bodies=("robot_base", *bodies, "hand", *fingers),
+        return gripper_arm_info(
+            self.name, joints, actuators, bodies, pads, fingers, q_home=PANDA_Q_HOME, q_lower=PANDA_Q_LOWER,
+            q_upper=PANDA_Q_UPPER, velocity_limit=PANDA_VELOCITY_LIMIT,
         )
