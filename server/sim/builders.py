@@ -67,16 +67,24 @@ def add_free_box(
     friction: tuple[float, float, float] = (1.0, 0.01, 0.0005),
 ) -> mujoco.MjsBody:
     """A free-floating box object whose body is ``name`` and geom ``name + '_geom'``."""
+    return _add_free_body(spec, name, pos, mujoco.mjtGeom.mjGEOM_BOX, list(half_size), rgba, mass, friction)
+
+
+def _add_free_body(
+    spec: mujoco.MjSpec,
+    name: str,
+    pos: Iterable[float],
+    geom_type: mujoco.mjtGeom,
+    size: list[float],
+    rgba: Iterable[float],
+    mass: float,
+    friction: tuple[float, float, float],
+) -> mujoco.MjsBody:
+    """A free body ``name`` with one colliding geom ``name + '_geom'`` of ``geom_type`` and ``size``."""
     body = spec.worldbody.add_body(name=name, pos=list(pos))
     body.add_freejoint(name=f"{name}_free")
     geom = body.add_geom(
-        name=f"{name}_geom",
-        type=mujoco.mjtGeom.mjGEOM_BOX,
-        size=list(half_size),
-        rgba=list(rgba),
-        mass=mass,
-        friction=list(friction),
-        condim=4,
+        name=f"{name}_geom", type=geom_type, size=size, rgba=list(rgba), mass=mass, friction=list(friction), condim=4
     )
     geom.contype, geom.conaffinity = WORLD_CONTYPE, WORLD_CONAFFINITY
     return body
@@ -159,19 +167,7 @@ def add_free_cylinder(
         half_height: Half of the cylinder's height in [m]; the body origin is its centre.
         mass: Mass in [kg].
     """
-    body = spec.worldbody.add_body(name=name, pos=list(pos))
-    body.add_freejoint(name=f"{name}_free")
-    geom = body.add_geom(
-        name=f"{name}_geom",
-        type=mujoco.mjtGeom.mjGEOM_CYLINDER,
-        size=[radius, half_height, 0],
-        rgba=list(rgba),
-        mass=mass,
-        friction=list(friction),
-        condim=4,
-    )
-    geom.contype, geom.conaffinity = WORLD_CONTYPE, WORLD_CONAFFINITY
-    return body
+    return _add_free_body(spec, name, pos, mujoco.mjtGeom.mjGEOM_CYLINDER, [radius, half_height, 0], rgba, mass, friction)
 
 
 def add_visual(
