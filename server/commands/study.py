@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from collections.abc import Callable
 from pathlib import Path
 
 from server.kernel.errors import ConfigError
@@ -25,12 +26,43 @@ def _add_db(parser: argparse.ArgumentParser) -> None:
     )
 
 
+def _add_protocol_file(parser: argparse.ArgumentParser) -> None:
+    """The positional protocol FILE and ``--checkpoint-dir``, where its relative checkpoints live."""
+    parser.add_argument("file", metavar="FILE", help="protocol YAML file")
+    parser.add_argument("--checkpoint-dir", default=None, help="where relative checkpoints live (default: the checkpoints shipped in the package, or TELEOP_CHECKPOINT_DIR)")
+
+
+def _group(subparsers: argparse._SubParsersAction, name: str, *, help: str, description: str) -> argparse._SubParsersAction:
+    """A command group (``teleop-study <name> ACTION``); the chosen action lands in ``<name>_command``."""
+    group = subparsers.add_parser(name, help=help, description=description)
+    return group.add_subparsers(dest=f"{name}_command", metavar="ACTION", required=True)
+
+
+def _command(
+    subparsers: argparse._SubParsersAction,
+    name: str,
+    func: Callable[[argparse.Namespace], int],
+    *,
+    help: str,
+    description: str,
+    study: bool = False,
+    json_help: str | None = None,
+) -> argparse.ArgumentParser:
+    """A subcommand run by ``func`` taking ``--db``, first the positional STUDY (id or name) when
+    ``study``, and ``--json`` (described by ``json_help``) when given."""
+    parser = subparsers.add_parser(name, help=help, description=description)
+    if study:
+        parser.add_argument("study", metavar="STUDY", help="study id or name")
+    _add_db(parser)
+    if json_help:
+        parser.add_argument("--json", action="store_true", help=json_help)
+    parser.set_defaults(func=func)
+    return parser
+
+
 def register(subparsers: argparse._SubParsersAction) -> None:
     # protocol validate
-    protocol = subparsers.add_parser(
-        "protocol", help="work with protocol files", description="Validate study protocol files."
-    )
-    protocol_sub = protocol.add_subparsers(dest="protocol_command", metavar="ACTION", required=True)
+    protocol_sub = _group(subparsers, "protocol", help="work with protocol files", description="Validate study protocol files.")
     p = protocol_sub.add_parser(
         "validate",
         help="check a protocol file",
@@ -40,15 +72,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
             "problems otherwise. Checkpoint files are checked only with --check-files."
         ),
     )
-    p.add_argument("file", metavar="FILE", help="protocol YAML file")
+    _add_protocol_file(p)
     p.add_argument("--check-files", action="store_true", help="also require every checkpoint file to exist")
-    p.add_argument("--checkpoint-dir", default=None, help="where relative checkpoints live (default: the checkpoints shipped in the package, or TELEOP_CHECKPOINT_DIR)")
     p.add_argument("--json", action="store_true", help="print a JSON summary")
     p.set_defaults(func=cmd_protocol_validate)
 
     # study create / list / show / enrolment
-    study = subparsers.add_parser("study", help="create and manage studies", description="Create and manage studies.")
-    study_sub = study.add_subparsers(dest="study_command", metavar="ACTION", required=True)
+    study_sub = _group(subparsers, "study", help="create and manage studies", description="Create and manage studies.")
     p = study_sub.add_parser(
         "create",
         help="create a study from a protocol file",
@@ -57,103 +87,79 @@ def register(subparsers: argparse._SubParsersAction) -> None:
             "exist unless --no-check-files. Prints the new study's id."
         ),
     )
-    p.add_argument("file", metavar="FILE", help="protocol YAML file")
+    _add_protocol_file(p)
     _add_db(p)
     p.add_argument("--seed", type=int, default=None, help="counterbalancing seed (default: the protocol's, else random)")
     p.add_argument("--name", default=None, help="study name (default: the protocol's name)")
     p.add_argument("--no-check-files", action="store_true", help="do not require checkpoint files to exist")
-    p.add_argument("--checkpoint-dir", default=None, help="where relative checkpoints live (default: the checkpoints shipped in the package, or TELEOP_CHECKPOINT_DIR)")
     p.add_argument("--json", action="store_true", help='print {"study_id": ...} as JSON')
     p.set_defaults(func=cmd_study_create)
 
-    p = study_sub.add_parser("list", help="list studies", description="List the studies in a database.")
-    _add_db(p)
-    p.add_argument("--json", action="store_true", help="print JSON")
-    p.set_defaults(func=cmd_study_list)
-
-    p = study_sub.add_parser(
-        "show",
-        help="show a study, its cohorts and its blinding key",
-        description="Show a study's enrolment state, cohort counts and the label-to-map key.",
-    )
-    p.add_argument("study", metavar="STUDY", help="study id or name")
-    _add_db(p)
-    p.add_argument("--json", action="store_true", help="print JSON")
-    p.set_defaults(func=cmd_study_show)
-
-    p = study_sub.add_parser(
-        "enrolment",
-        help="open, pause or close enrolment",
-        description="Open, pause or close a study's enrolment. Closing is final.",
-    )
-    p.add_argument("study", metavar="STUDY", help="study id or name")
+    _command(study_sub, "list", cmd_study_list, help="list studies", description="List the studies in a database.",
+             json_help="print JSON")
+    _command(study_sub, "show", cmd_study_show, help="show a study, its cohorts and its blinding key",
+             description="Show a study's enrolment state, cohort counts and the label-to-map key.", study=True,
+             json_help="print JSON")
+    p = _command(study_sub, "enrolment", cmd_study_enrolment, help="open, pause or close enrolment",
+                 description="Open, pause or close a study's enrolment. Closing is final.", study=True)
     p.add_argument("state", choices=["open", "paused", "closed"], help="new enrolment state")
-    _add_db(p)
-    p.set_defaults(func=cmd_study_enrolment)
 
     # enroll
-    p = subparsers.add_parser(
+    p = _command(
+        subparsers,
         "enroll",
+        cmd_enroll,
         help="enrol participants and print their links",
         description=(
             "Enrol N participants in a study: each is allocated to a cohort (least completed first) "
             "and to the next counterbalancing sequence of that cohort, and gets a private link. "
             "Links are shown only now."
         ),
+        study=True,
     )
-    p.add_argument("study", metavar="STUDY", help="study id or name")
     p.add_argument("--n", type=int, required=True, help="number of participants (1-1000)")
-    _add_db(p)
     p.add_argument("--site", default=None, help="enrol at this site (only its cohorts are eligible)")
     p.add_argument("--base-url", default=None, help="origin of the links (default TELEOP_PUBLIC_BASE_URL or the server address)")
     p.add_argument("--json", action="store_true", help="print a JSON list of {participant, link, cohort, sequence}")
-    p.set_defaults(func=cmd_enroll)
 
     # export
-    p = subparsers.add_parser(
+    p = _command(
+        subparsers,
         "export",
+        cmd_export,
         help="write a study's de-identified export",
         description=(
             "Write trials.csv, surveys.csv, ticks.parquet, events.csv, conditions.csv, the protocol "
             "versions, a README describing every column and manifest.json to DIR. Participants appear "
             "under pseudonymous codes only. The export is recorded in the audit log."
         ),
+        study=True,
     )
-    p.add_argument("study", metavar="STUDY", help="study id or name")
-    _add_db(p)
     p.add_argument("--out", required=True, metavar="DIR", help="output directory (created)")
     p.add_argument("--json", action="store_true", help="print a JSON summary")
-    p.set_defaults(func=cmd_export)
 
     # db upgrade
-    db = subparsers.add_parser("db", help="database maintenance", description="Database maintenance.")
-    db_sub = db.add_subparsers(dest="db_command", metavar="ACTION", required=True)
-    p = db_sub.add_parser(
-        "upgrade",
-        help="migrate a database to the newest schema",
-        description="Create or migrate the database schema to the newest revision (Alembic head).",
-    )
-    _add_db(p)
-    p.set_defaults(func=cmd_db_upgrade)
+    db_sub = _group(subparsers, "db", help="database maintenance", description="Database maintenance.")
+    _command(db_sub, "upgrade", cmd_db_upgrade, help="migrate a database to the newest schema",
+             description="Create or migrate the database schema to the newest revision (Alembic head).")
 
     # user create
-    user = subparsers.add_parser("user", help="manage accounts", description="Manage experimenter accounts.")
-    user_sub = user.add_subparsers(dest="user_command", metavar="ACTION", required=True)
-    p = user_sub.add_parser(
+    user_sub = _group(subparsers, "user", help="manage accounts", description="Manage experimenter accounts.")
+    p = _command(
+        user_sub,
         "create",
+        cmd_user_create,
         help="create an account",
         description=(
             "Create an account with role admin, experimenter or analyst. Without --password (or "
             "--password-stdin) a random password is generated and printed once."
         ),
     )
-    _add_db(p)
     p.add_argument("--username", required=True, help="3-64 letters, digits or . _ @ -")
     p.add_argument("--role", required=True, choices=["admin", "experimenter", "analyst"], help="the account's role")
     group = p.add_mutually_exclusive_group()
     group.add_argument("--password", default=None, help="the password (at least 10 characters)")
     group.add_argument("--password-stdin", action="store_true", help="read the password from standard input")
-    p.set_defaults(func=cmd_user_create)
 
 
 # --- helpers ------------------------------------------------------------------------------------
