@@ -129,20 +129,8 @@ def cmd_pilot(args: argparse.Namespace) -> int:
     log = None if args.json else (lambda line: print(line, file=sys.stderr))
     if args.realtime:
         return _realtime(args, settings, log)
-    report = run_pilot(
-        args.protocol,
-        participants=args.participants,
-        seed=args.seed,
-        db_url=args.db,
-        checkpoint_dir=settings.checkpoint_dir,
-        study_name=args.name,
-        log=log,
-    )
-    payload = {
-        "study_id": report.study_id,
-        "participants": len(report.participants),
-        "success_by_condition": report.success_by_condition(),
-    }
+    report = run_pilot(args.protocol, **_run_options(args, settings, log))
+    payload = _summary(report, report.success_by_condition())
     if args.json:
         print(json.dumps(payload))
     else:
@@ -155,25 +143,23 @@ def cmd_pilot(args: argparse.Namespace) -> int:
     return 0
 
 
+def _run_options(args: argparse.Namespace, settings, log) -> dict:
+    """The options both pilots take from the command line."""
+    return {"participants": args.participants, "seed": args.seed, "db_url": args.db,
+            "checkpoint_dir": settings.checkpoint_dir, "study_name": args.name, "log": log}
+
+
+def _summary(report, success_by_condition: dict[str, float]) -> dict:
+    """The JSON summary both pilots print: the study, its participants and the success rates."""
+    return {"study_id": report.study_id, "participants": len(report.participants),
+            "success_by_condition": success_by_condition}
+
+
 def _realtime(args: argparse.Namespace, settings, log) -> int:
     from server.pilot.realtime import run_realtime_pilot
 
-    report = run_realtime_pilot(
-        args.protocol,
-        participants=args.participants,
-        seed=args.seed,
-        db_url=args.db,
-        server_url=settings.base_url,
-        checkpoint_dir=settings.checkpoint_dir,
-        study_name=args.name,
-        log=log,
-    )
-    payload = {
-        "study_id": report.study_id,
-        "participants": len(report.participants),
-        "success_by_condition": report.success_by_condition,
-        "load": report.load,
-    }
+    report = run_realtime_pilot(args.protocol, server_url=settings.base_url, **_run_options(args, settings, log))
+    payload = _summary(report, report.success_by_condition) | {"load": report.load}
     if args.json:
         print(json.dumps(payload))
         return 0
