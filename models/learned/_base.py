@@ -37,7 +37,7 @@ import numpy as np
 
 from models.base import ActionMap, ActionMapConfig
 from models.learned import nets
-from models.learned.fitting import FitOutcome, ProgressCallback, fit_network
+from models.learned.fitting import fit_network
 from server.kernel.errors import ConfigError, InvalidInputError
 
 Backend = Literal["numpy", "torch"]
@@ -159,6 +159,8 @@ class LearnedActionMap(ActionMap):
     closed_form: ClassVar[bool] = False
     #: Prefix of the parameters needed at run time; the rest (the encoder) is dropped after training.
     runtime_prefixes: ClassVar[tuple[str, ...]] = ("dec.",)
+    #: Every learned map runs on trained weights, so a protocol condition must name its checkpoint.
+    requires_checkpoint: ClassVar[bool] = True
 
     def __init__(
         self,
@@ -317,31 +319,9 @@ class LearnedActionMap(ActionMap):
         """Encoder latents (B, 2) for maps trained as autoencoders; None for the others."""
         return None
 
-    @classmethod
-    def fit(
-        cls,
-        *,
-        state_dim: int,
-        config: LearnedMapConfig,
-        x_train: np.ndarray,
-        xdot_train: np.ndarray,
-        x_val: np.ndarray | None,
-        xdot_val: np.ndarray | None,
-        seed: int,
-        progress: ProgressCallback | None = None,
-    ) -> FitOutcome:
-        """Train one seed on normalised tuples (x_n (N, n) [rad], ẋ_n (N, n)); see fitting.py."""
-        return fit_network(
-            cls,
-            state_dim=state_dim,
-            config=config,
-            x_train=x_train,
-            xdot_train=xdot_train,
-            x_val=x_val,
-            xdot_val=xdot_val,
-            seed=seed,
-            progress=progress,
-        )
+    #: Train one seed on normalised tuples (x_n (N, n) [rad], ẋ_n (N, n)); see
+    #: :func:`models.learned.fitting.fit_network`, whose keyword arguments it takes.
+    fit = classmethod(fit_network)
 
     @classmethod
     def latent_scale_for(

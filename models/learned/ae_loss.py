@@ -46,8 +46,6 @@ class AELossMap(CAEMap):
 
     name = "ae_loss"
     config_class = AELossConfig
-    requires_checkpoint = True
-    tiny_config = {"hidden": [32, 32], "encoder_hidden": [32, 32], "learning_rate": 3e-3}
     claims = frozenset()
 
     @classmethod

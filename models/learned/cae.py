@@ -18,8 +18,8 @@ from dataclasses import dataclass
 
 from models.base import register_action_map
 from models.learned import nets
-from models.learned._base import LearnedActionMap, LearnedMapConfig, check_mlp
-from models.learned.scl import encode, init_encoder, squared_error
+from models.learned._base import LearnedMapConfig, check_mlp
+from models.learned.scl import EncodedMap, init_encoder
 
 
 @dataclass(frozen=True)
@@ -54,13 +54,11 @@ def decode(ops, params: nets.Params, x_n, z):
 
 
 @register_action_map
-class CAEMap(LearnedActionMap):
+class CAEMap(EncodedMap):
     """Conditional autoencoder action map (drifts at zero input by design); see the module docstring."""
 
     name = "cae"
     config_class = CAEConfig
-    requires_checkpoint = True
-    tiny_config = {"hidden": [32, 32], "encoder_hidden": [32, 32], "learning_rate": 3e-3}
     claims = frozenset()
     uses_latent = True
 
@@ -80,13 +78,6 @@ class CAEMap(LearnedActionMap):
         init_encoder(rng, params, state_dim, config.encoder_hidden)
         return params
 
-    def decode(self, ops, params, x_n, a_n, mode: int):
-        return decode(ops, params, x_n, a_n)
-
     @classmethod
-    def encode(cls, ops, params, x_n, xdot_n):
-        return encode(ops, params, x_n, xdot_n)
-
-    @classmethod
-    def training_loss(cls, ops, params, x_n, xdot_n, config):
-        return squared_error(ops, decode(ops, params, x_n, encode(ops, params, x_n, xdot_n)), xdot_n)
+    def reconstruct(cls, ops, params, x_n, latent):
+        return decode(ops, params, x_n, latent)

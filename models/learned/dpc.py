@@ -83,7 +83,6 @@ class DPCMap(LearnedActionMap):
 
     name = "dpc"
     config_class = DPCConfig
-    requires_checkpoint = True
     tiny_config = {"hidden": [32, 32], "learning_rate": 3e-3, "n_modes": 1}
     claims = frozenset({"zero_drift", "odd", "linear"})
     runtime_fields: ClassVar[frozenset[str]] = frozenset({"n_modes", "flip_cosine"})
@@ -192,16 +191,9 @@ class DPCMap(LearnedActionMap):
         return (quadratic + logdet).mean()
 
     @classmethod
-    def fit(cls, *, state_dim, config, x_train, xdot_train, x_val, xdot_val, seed, progress=None) -> FitOutcome:
-        outcome = super().fit(
-            state_dim=state_dim,
-            config=config,
-            x_train=x_train,
-            xdot_train=xdot_train,
-            x_val=x_val,
-            xdot_val=xdot_val,
-            seed=seed,
-            progress=progress,
-        )
-        outcome.params["ref.directions"] = principal_components(xdot_train)[0]
+    def fit(cls, **options) -> FitOutcome:
+        """:meth:`LearnedActionMap.fit`, then the training velocities' principal directions as
+        the sign guard's reference."""
+        outcome = super().fit(**options)
+        outcome.params["ref.directions"] = principal_components(options["xdot_train"])[0]
         return outcome

@@ -25,8 +25,8 @@ from dataclasses import dataclass
 
 from models.base import register_action_map
 from models.learned import nets
-from models.learned._base import LearnedActionMap, LearnedMapConfig, check_mlp, weights_mismatch
-from models.learned.scl import encode, init_encoder, squared_error
+from models.learned._base import LearnedMapConfig, check_mlp, weights_mismatch
+from models.learned.scl import EncodedMap, init_encoder
 
 
 @dataclass(frozen=True)
@@ -81,12 +81,11 @@ def noah_forward(ops, params: nets.Params, x_n, a_n):
 
 
 @register_action_map
-class NOAHMap(LearnedActionMap):
+class NOAHMap(EncodedMap):
     """Nonlinear odd action hypernetwork; see the module docstring."""
 
     name = "noah"
     config_class = NOAHConfig
-    requires_checkpoint = True
     tiny_config = {"hyper_hidden": [16], "sub_hidden": [16, 16], "encoder_hidden": [32, 32], "learning_rate": 3e-3}
     claims = frozenset({"zero_drift", "odd"})
     uses_latent = True
@@ -120,13 +119,6 @@ class NOAHMap(LearnedActionMap):
         init_encoder(rng, params, state_dim, config.encoder_hidden)
         return params
 
-    def decode(self, ops, params, x_n, a_n, mode: int):
-        return noah_forward(ops, params, x_n, a_n)
-
     @classmethod
-    def encode(cls, ops, params, x_n, xdot_n):
-        return encode(ops, params, x_n, xdot_n)
-
-    @classmethod
-    def training_loss(cls, ops, params, x_n, xdot_n, config):
-        return squared_error(ops, noah_forward(ops, params, x_n, encode(ops, params, x_n, xdot_n)), xdot_n)
+    def reconstruct(cls, ops, params, x_n, latent):
+        return noah_forward(ops, params, x_n, latent)

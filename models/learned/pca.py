@@ -84,7 +84,6 @@ class PCAMap(LearnedActionMap):
 
     name = "pca"
     config_class = PCAConfig
-    requires_checkpoint = True
     tiny_config = {"n_modes": 1}
     claims = frozenset({"zero_drift", "odd", "linear"})
     runtime_fields: ClassVar[frozenset[str]] = frozenset({"n_modes"})

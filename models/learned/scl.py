@@ -65,14 +65,42 @@ def squared_error(ops, prediction, target):
     return (diff * diff).sum(-1).mean()
 
 
+#: A small network and fast schedule for the training and checkpoint tests of the encoded maps.
+TINY_ENCODED = {"hidden": [32, 32], "encoder_hidden": [32, 32], "learning_rate": 3e-3}
+
+
+class EncodedMap(LearnedActionMap):
+    """A map whose decoder is trained as an autoencoder with this module's training-only encoder.
+
+    Subclasses give :meth:`reconstruct`, the decoder: normalised velocities (B, n) for centred
+    states ``x_n`` (B, n) and latents (B, 2). It is the map at run time (the latent is the user's
+    input) and, on the encoder's latents, the training reconstruction scored by :func:`squared_error`.
+    """
+
+    tiny_config = TINY_ENCODED
+
+    @classmethod
+    def reconstruct(cls, ops, params: nets.Params, x_n, latent):
+        raise NotImplementedError
+
+    def decode(self, ops, params, x_n, a_n, mode: int):
+        return self.reconstruct(ops, params, x_n, a_n)
+
+    @classmethod
+    def encode(cls, ops, params, x_n, xdot_n):
+        return encode(ops, params, x_n, xdot_n)
+
+    @classmethod
+    def training_loss(cls, ops, params, x_n, xdot_n, config):
+        return squared_error(ops, cls.reconstruct(ops, params, x_n, encode(ops, params, x_n, xdot_n)), xdot_n)
+
+
 @register_action_map
-class SCLMap(LearnedActionMap):
+class SCLMap(EncodedMap):
     """State-conditioned linear action map; see the module docstring."""
 
     name = "scl"
     config_class = SCLConfig
-    requires_checkpoint = True
-    tiny_config = {"hidden": [32, 32], "encoder_hidden": [32, 32], "learning_rate": 3e-3}
     claims = frozenset({"zero_drift", "odd", "linear"})
 
     @classmethod
@@ -97,16 +125,7 @@ class SCLMap(LearnedActionMap):
         raw = nets.mlp(ops, params, "dec", x_n)
         return nets.gram_schmidt(ops, raw.reshape(raw.shape[0], -1, 2))
 
-    def decode(self, ops, params, x_n, a_n, mode: int):
-        return ops.einsum("bij,bj->bi", self.basis(ops, params, x_n), a_n)
-
     @classmethod
-    def encode(cls, ops, params, x_n, xdot_n):
-        return encode(ops, params, x_n, xdot_n)
-
-    @classmethod
-    def training_loss(cls, ops, params, x_n, xdot_n, config):
-        a = encode(ops, params, x_n, xdot_n)
-        prediction = ops.einsum("bij,bj->bi", cls.basis(ops, params, x_n), a)
-        return squared_error(ops, prediction, xdot_n)
+    def reconstruct(cls, ops, params, x_n, latent):
+        return ops.einsum("bij,bj->bi", cls.basis(ops, params, x_n), latent)
 
