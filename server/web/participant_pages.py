@@ -24,6 +24,7 @@ import contextlib
 import json
 import logging
 import math
+from collections.abc import Callable
 from typing import Any
 
 from fastapi import APIRouter, Request, WebSocket
@@ -204,6 +205,12 @@ async def post_instructions(token: str, request: Request) -> Response:
 
 
 async def _post_page_step(token: str, request: Request, kind: str) -> Response:
+    return await _post_step(token, request, kind, _complete_page_step)
+
+
+async def _post_step(token: str, request: Request, kind: str, act: Callable[..., Response]) -> Response:
+    """A participant's form post for the current step of ``kind``: refused when cross-origin, a
+    redirect to the current step when stale or repeated, else ``act(db, view, step, form)``."""
     refused = _check_post(request)
     if refused is not None:
         return refused
@@ -219,67 +226,56 @@ async def _post_page_step(token: str, request: Request, kind: str) -> Response:
             step = view.step
             if step is None or step.kind != kind or form.get("step") != step.key:
                 return _redirect(token)  # a stale or repeated form: show the current step
-            if kind == "consent" and form.get("agree") != "yes":
-                return _render_step(view, token, error="Please tick the box to confirm that you agree.")
-            key = form.get("idempotency_key") or flow.new_idempotency_key()
-            try:
-                runs.complete_step(db, view.participant, step.key, idempotency_key=key)
-            except (ConflictError, NotFoundError):
-                pass  # already done by a double submit, or not next: the redirect shows the truth
-            return _redirect(token)
+            return act(db, view, step, form, token)
         finally:
             db.close()
 
     return await run_in_threadpool(handle)
+
+
+def _complete_page_step(db, view, step, form: dict[str, str], token: str) -> Response:
+    if step.kind == "consent" and form.get("agree") != "yes":
+        return _render_step(view, token, error="Please tick the box to confirm that you agree.")
+    key = form.get("idempotency_key") or flow.new_idempotency_key()
+    try:
+        runs.complete_step(db, view.participant, step.key, idempotency_key=key)
+    except (ConflictError, NotFoundError):
+        pass  # already done by a double submit, or not next: the redirect shows the truth
+    return _redirect(token)
 
 
 @router.post("/p/{token}/survey")
 async def post_survey(token: str, request: Request) -> Response:
-    refused = _check_post(request)
-    if refused is not None:
-        return refused
-    form = await _form(request)
-    runtime = _runtime(request)
+    return await _post_step(token, request, "survey", _submit_survey)
 
-    def handle() -> Response:
-        loaded = _load(runtime, token)
-        if loaded is None:
-            return _not_found()
-        db, view = loaded
+
+def _submit_survey(db, view, step, form: dict[str, str], token: str) -> Response:
+    instrument = get_instrument(step.instrument)
+    values: dict[str, float] = {}
+    errors: list[str] = []
+    missing: list[str] = []
+    for name in instrument.item_names:
+        raw = form.get(name, "").strip()
+        if raw == "":
+            missing.append(name)
+            continue
         try:
-            step = view.step
-            if step is None or step.kind != "survey" or form.get("step") != step.key:
-                return _redirect(token)
-            instrument = get_instrument(step.instrument)
-            values: dict[str, float] = {}
-            errors: list[str] = []
-            missing: list[str] = []
-            for name in instrument.item_names:
-                raw = form.get(name, "").strip()
-                if raw == "":
-                    missing.append(name)
-                    continue
-                try:
-                    value = float(raw)
-                except ValueError:
-                    missing.append(name)
-                    continue
-                values[name] = int(value) if value.is_integer() else value
-            if missing:
-                errors.append(f"{len(missing)} question(s) are not answered yet (highlighted below).")
-                return _render_survey(view, token, values=values, errors=errors, missing=missing, status_code=422)
-            try:
-                runs.submit_survey(db, view.participant, step.key, values,
-                                   idempotency_key=form.get("idempotency_key") or flow.new_idempotency_key())
-            except SurveyAnswerError as exc:
-                return _render_survey(view, token, values=values, errors=[str(exc)], status_code=422)
-            except (ConflictError, NotFoundError):
-                pass
-            return _redirect(token)
-        finally:
-            db.close()
-
-    return await run_in_threadpool(handle)
+            value = float(raw)
+        except ValueError:
+            missing.append(name)
+            continue
+        values[name] = int(value) if value.is_integer() else value
+    if missing:
+        errors.append(f"{len(missing)} question(s) are not answered yet (highlighted below).")
+        return _render_survey(view, token, values=values, errors=errors, missing=missing, status_code=422)
+    try:
+        runs.submit_survey(db, view.participant, step.key, values,
+                           idempotency_key=form.get("idempotency_key") or flow.new_idempotency_key())
+    except SurveyAnswerError as exc:
+        return _render_survey(view, token, values=values, errors=[str(exc)], status_code=422)
+    except (ConflictError, NotFoundError):
+        pass
+    return _redirect(token)
 
 
 # ---- the scene viewer ----------------------------------------------------------------------------
