@@ -18,12 +18,12 @@ from dataclasses import dataclass
 
 from models.base import register_action_map
 from models.learned import nets
-from models.learned._base import LearnedMapConfig, check_mlp
-from models.learned.scl import EncodedMap, init_encoder
+from models.learned._base import check_mlp
+from models.learned.scl import EncodedConfig, EncodedMap, init_encoder
 
 
 @dataclass(frozen=True)
-class CAEConfig(LearnedMapConfig):
+class CAEConfig(EncodedConfig):
     """CAE hyper-parameters.
 
     Attributes:
@@ -35,17 +35,7 @@ class CAEConfig(LearnedMapConfig):
         lipschitz: None (Losey et al. use no bound).
     """
 
-    hidden: tuple[int, ...] = (256, 256)
-    encoder_hidden: tuple[int, ...] = (256, 256)
-    epochs: int = 500
-    learning_rate: float = 1e-3
-    batch_size: int = 256
-    lipschitz: float | None = None
-
-    def __post_init__(self) -> None:
-        super().__post_init__()
-        self._check_sizes("hidden", self.hidden)
-        self._check_sizes("encoder_hidden", self.encoder_hidden)
+    # Every default is EncodedConfig's and LearnedMapConfig's.
 
 
 def decode(ops, params: nets.Params, x_n, z):
@@ -61,10 +51,6 @@ class CAEMap(EncodedMap):
     config_class = CAEConfig
     claims = frozenset()
     uses_latent = True
-
-    @classmethod
-    def required_keys(cls) -> tuple[str, ...]:
-        return ("dec.0.weight",)
 
     @classmethod
     def check_params(cls, params, state_dim: int) -> None:

@@ -61,7 +61,6 @@ class DPCConfig(LearnedMapConfig):
     flip_cosine: float = -0.95
     epochs: int = 2000
     learning_rate: float = 1e-4
-    batch_size: int = 256
     lipschitz: float | None = 1.0
 
     def __post_init__(self) -> None:

@@ -45,10 +45,7 @@ class NOAHConfig(LearnedMapConfig):
     hyper_hidden: tuple[int, ...] = (48,)
     sub_hidden: tuple[int, ...] = (32, 32)
     encoder_hidden: tuple[int, ...] = (256, 256)
-    epochs: int = 500
-    learning_rate: float = 1e-3
-    batch_size: int = 256
-    lipschitz: float | None = None
+    # epochs, learning_rate, batch_size and lipschitz: LearnedMapConfig's defaults.
 
     def __post_init__(self) -> None:
         super().__post_init__()

@@ -24,7 +24,20 @@ from models.learned._base import LearnedActionMap, LearnedMapConfig, check_mlp
 
 
 @dataclass(frozen=True)
-class SCLConfig(LearnedMapConfig):
+class EncodedConfig(LearnedMapConfig):
+    """Widths of a decoder and of its training-only encoder (tanh): 256, 256 each by default."""
+
+    hidden: tuple[int, ...] = (256, 256)
+    encoder_hidden: tuple[int, ...] = (256, 256)
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        self._check_sizes("hidden", self.hidden)
+        self._check_sizes("encoder_hidden", self.encoder_hidden)
+
+
+@dataclass(frozen=True)
+class SCLConfig(EncodedConfig):
     """SCL hyper-parameters; defaults are the thesis's (B.1.1, same as DPC; §4.1.1 widths).
 
     Attributes:
@@ -37,17 +50,9 @@ class SCLConfig(LearnedMapConfig):
         lipschitz: L = 1.0 on the W(x) network by spectral-norm projection (B.1.1).
     """
 
-    hidden: tuple[int, ...] = (256, 256)
-    encoder_hidden: tuple[int, ...] = (256, 256)
     epochs: int = 2000
     learning_rate: float = 1e-4
-    batch_size: int = 256
     lipschitz: float | None = 1.0
-
-    def __post_init__(self) -> None:
-        super().__post_init__()
-        self._check_sizes("hidden", self.hidden)
-        self._check_sizes("encoder_hidden", self.encoder_hidden)
 
 
 def init_encoder(rng, params: nets.Params, state_dim: int, hidden: tuple[int, ...], latent_dim: int = 2) -> None:
@@ -80,6 +85,10 @@ class EncodedMap(LearnedActionMap):
     tiny_config = TINY_ENCODED
 
     @classmethod
+    def required_keys(cls) -> tuple[str, ...]:
+        return ("dec.0.weight",)
+
+    @classmethod
     def reconstruct(cls, ops, params: nets.Params, x_n, latent):
         raise NotImplementedError
 
@@ -102,10 +111,6 @@ class SCLMap(EncodedMap):
     name = "scl"
     config_class = SCLConfig
     claims = frozenset({"zero_drift", "odd", "linear"})
-
-    @classmethod
-    def required_keys(cls) -> tuple[str, ...]:
-        return ("dec.0.weight",)
 
     @classmethod
     def check_params(cls, params, state_dim: int) -> None:
