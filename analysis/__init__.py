@@ -7,6 +7,11 @@ The public surface (imported lazily, so ``import analysis`` stays cheap)::
     from analysis import trial_smoothness, trial_metrics_from_ticks  # per-trial tick metrics
     from analysis import score_surveys                       # survey items and composites
     from analysis import summarize, compare_conditions       # tidy summary and test frames
+
+The analysis sits beside the core (simulation, control, maps) and imports none of the live, web,
+API or pilot layers. The statistical tests are entries of ``stat_tests.py`` (a new test is one
+entry there and its function); the survey instruments come with the export
+(``instruments.json``), so a new instrument touches nothing here.
 """
 
 from __future__ import annotations

@@ -1,6 +1,9 @@
 """Action maps: the interface, the engineered baselines and the learned maps.
 
-Importing this package registers every built-in map.
+Importing this package registers every built-in map. A new map is one module with
+``@register_action_map`` and its config dataclass (``base.py`` has the interface; a learned map
+derives from ``learned._base.LearnedActionMap``, an autoencoded one from ``learned.scl.EncodedMap``).
+It sits above ``server/sim`` and imports no web, API, live or pilot module (``tests/test_architecture.py``).
 """
 
 from models import engineered as _engineered  # noqa: F401  (registers cartesian_ms, joint_ms)

@@ -1,4 +1,10 @@
-"""Registered tasks. Importing this package registers every built-in task."""
+"""Registered tasks. Importing this package registers every built-in task.
+
+A new task is one module here with ``@register_task`` (imported below); ``base.py`` has the
+``Task`` interface, ``_table_objects.py`` what the tasks with free objects on the table share
+(binding, jittered reset, latched status, table rules, the top-down grasp) and ``_containers.py``
+the cups, beans and containers of the pouring tasks.
+"""
 
 from server.sim.tasks import barrier as _barrier  # noqa: F401  (registers "barrier")
 from server.sim.tasks import pick_place as _pick_place  # noqa: F401  (registers "pick_place")
