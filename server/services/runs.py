@@ -157,19 +157,34 @@ def _finish_step(db: Session, participant: Participant, plan: ParticipantPlan, s
     participant.last_seen_at = now
 
 
+def _replayed(db: Session, table: type, participant: Participant, key: str, step_key: str):
+    """The row of ``table`` that an earlier request with idempotency ``key`` stored, or None.
+
+    Raises:
+        ConflictError: The key was used for another participant or step.
+    """
+    existing = db.scalar(select(table).where(table.idempotency_key == key))
+    if existing is not None and (existing.participant_id != participant.id or existing.step_key != step_key):
+        raise ConflictError("idempotency key already used for another request")
+    return existing
+
+
+def _plan_and_step(db: Session, participant: Participant, step_key: str) -> tuple[ParticipantPlan, Step]:
+    """The participant's plan and its next step, which must be ``step_key``."""
+    plan = plan_of(participant)
+    return plan, _require_next(plan, _done_keys(db, participant.id), step_key)
+
+
 def complete_step(db: Session, participant: Participant, step_key: str, *, idempotency_key: str) -> StepCompletion:
     """Finish a page step (``consent``, ``instructions``). Trials and surveys finish through
     :func:`end_trial` and :func:`submit_survey`."""
     stored_key = f"page:{_check_key(idempotency_key)}"
     with committing(db):
         participant = _lock_participant(db, participant.id)
-        existing = db.scalar(select(StepCompletion).where(StepCompletion.idempotency_key == stored_key))
+        existing = _replayed(db, StepCompletion, participant, stored_key, step_key)
         if existing is not None:
-            if existing.participant_id != participant.id or existing.step_key != step_key:
-                raise ConflictError("idempotency key already used for another request")
             return existing
-        plan = plan_of(participant)
-        step = _require_next(plan, _done_keys(db, participant.id), step_key)
+        plan, step = _plan_and_step(db, participant, step_key)
         if step.kind not in ("consent", "instructions"):
             raise StepOrderError(f"step {step_key!r} is a {step.kind}; it finishes by its own request")
         _finish_step(db, participant, plan, step_key, stored_key)
@@ -236,13 +251,10 @@ def begin_trial(
         raise ConflictError(f"control_rate_hz must be positive and finite, got {control_rate_hz!r}")
     with committing(db):
         participant = _lock_participant(db, participant.id)
-        existing = db.scalar(select(Trial).where(Trial.idempotency_key == idempotency_key))
+        existing = _replayed(db, Trial, participant, idempotency_key, step_key)
         if existing is not None:
-            if existing.participant_id != participant.id or existing.step_key != step_key:
-                raise ConflictError("idempotency key already used for another request")
             return existing
-        plan = plan_of(participant)
-        step = _require_next(plan, _done_keys(db, participant.id), step_key)
+        plan, step = _plan_and_step(db, participant, step_key)
         if step.kind != "trial":
             raise StepOrderError(f"step {step_key!r} is a {step.kind}, not a trial")
         now = utcnow()
@@ -426,13 +438,10 @@ def submit_survey(
     _check_key(idempotency_key)
     with committing(db):
         participant = _lock_participant(db, participant.id)
-        existing = db.scalar(select(SurveySubmission).where(SurveySubmission.idempotency_key == idempotency_key))
+        existing = _replayed(db, SurveySubmission, participant, idempotency_key, step_key)
         if existing is not None:
-            if existing.participant_id != participant.id or existing.step_key != step_key:
-                raise ConflictError("idempotency key already used for another request")
             return existing, True
-        plan = plan_of(participant)
-        step = _require_next(plan, _done_keys(db, participant.id), step_key)
+        plan, step = _plan_and_step(db, participant, step_key)
         if step.kind != "survey" or step.instrument is None:
             raise StepOrderError(f"step {step_key!r} is a {step.kind}, not a survey")
         clean = get_instrument(step.instrument).validate_answers(dict(answers))
