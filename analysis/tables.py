@@ -16,7 +16,7 @@ their number, or ``A`` when it differs from all others. The LaTeX uses ``booktab
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import pandas as pd
@@ -115,16 +115,26 @@ def legend(*, alpha: float, adjust: str, ddof: int, n_conditions: int) -> str:
     )
 
 
+def _families(
+    summary: pd.DataFrame, tests: pd.DataFrame, conditions: list[str], keep: Callable[[str], bool]
+) -> list[tuple[str, str, dict[str, str], pd.DataFrame]]:
+    """Per metric that ``keep`` accepts, in table order: the metric, its marks (on the metric, and
+    per condition) and its summary rows indexed by condition."""
+    metrics = sorted({m for m in summary["metric"] if keep(m)}, key=metric_sort_key)
+    return [
+        (metric, *family_marks(tests[tests["metric"] == metric], conditions), summary[summary["metric"] == metric].set_index("group"))
+        for metric in metrics
+    ]
+
+
 def summary_table(summary: pd.DataFrame, tests: pd.DataFrame, section: str) -> Table | None:
     """B.3-shaped table of one section for one (task, cohort)."""
     conditions = _conditions(summary)
-    metrics = sorted({m for m in summary["metric"] if section_of(m) == section}, key=metric_sort_key)
-    if not metrics:
+    families = _families(summary, tests, conditions, lambda m: section_of(m) == section)
+    if not families:
         return None
     rows = []
-    for metric in metrics:
-        shared, per_condition = family_marks(tests[tests["metric"] == metric], conditions)
-        metric_rows = summary[summary["metric"] == metric].set_index("group")
+    for metric, shared, per_condition, metric_rows in families:
         first = True
         for condition in conditions:
             if condition not in metric_rows.index:
@@ -146,13 +156,11 @@ def summary_table(summary: pd.DataFrame, tests: pd.DataFrame, section: str) -> T
 def comparison_table(summary: pd.DataFrame, tests: pd.DataFrame) -> Table | None:
     """B.4-shaped table (trial metrics, "mean ± std" per condition) for one (task, cohort)."""
     conditions = _conditions(summary)
-    metrics = sorted({m for m in summary["metric"] if not is_survey_metric(m)}, key=metric_sort_key)
-    if not metrics:
+    families = _families(summary, tests, conditions, lambda m: not is_survey_metric(m))
+    if not families:
         return None
     rows = []
-    for metric in metrics:
-        shared, per_condition = family_marks(tests[tests["metric"] == metric], conditions)
-        metric_rows = summary[summary["metric"] == metric].set_index("group")
+    for metric, shared, per_condition, metric_rows in families:
         cells = [Cell(f"{metric_label(metric)} (Mean ± Std)", shared)]
         for condition in conditions:
             if condition not in metric_rows.index or int(metric_rows.loc[condition, "count"]) == 0:
