@@ -29,7 +29,7 @@ import itertools
 import multiprocessing
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from concurrent.futures import Executor, Future, ThreadPoolExecutor
 from typing import Any
 
@@ -65,6 +65,15 @@ def process_context():
 # ---- the child process ---------------------------------------------------------------------------
 
 
+def _received(conn) -> Iterator[tuple]:
+    """The messages that arrive on ``conn``, until the other end closes it."""
+    while True:
+        try:
+            yield conn.recv()
+        except (EOFError, OSError):
+            return
+
+
 def _child_main(conn, session_id: str, options: dict[str, Any]) -> None:
     send_lock = threading.Lock()
 
@@ -91,11 +100,7 @@ def _child_main(conn, session_id: str, options: dict[str, Any]) -> None:
 
     threading.Thread(target=publish, name="live-publish", daemon=True).start()
     try:
-        while True:
-            try:
-                message = conn.recv()
-            except (EOFError, OSError):
-                break
+        for message in _received(conn):
             kind = message[0]
             if kind == "input":
                 _, axes, gripper, mode, reset, start, received_at = message
@@ -270,12 +275,7 @@ class SessionProcess:
         return value
 
     def _read(self) -> None:
-        conn = self._conn
-        while True:
-            try:
-                message = conn.recv()
-            except (EOFError, OSError):
-                break
+        for message in _received(self._conn):
             kind = message[0]
             if kind == "state":
                 self._snapshot, self._counters = message[1], message[2]

@@ -717,6 +717,16 @@ def tool_pose(handles: SceneHandles, data: mujoco.MjData) -> tuple[np.ndarray, n
     return data.site_xpos[handles.ee_site_id].copy(), data.site_xmat[handles.ee_site_id].reshape(3, 3).copy()
 
 
+def pour_start(
+    cup: CupWithBeans, handles: SceneHandles, data: mujoco.MjData, rng: np.random.Generator, pour_angle: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
+    """Where a pouring expert starts: the cup's position (3,) [m], the tool's position (3,) [m] and
+    orientation (3, 3), and ``pour_angle`` [rad] varied by up to ±0.05 rad with ``rng``."""
+    cup_pos, _ = cup.cup_pose(data)
+    here, current = tool_pose(handles, data)
+    return cup_pos, here, current, pour_angle + rng.uniform(-0.05, 0.05)
+
+
 def place_cup_plan(place_pos: np.ndarray, *, heading: float, carry_height: float) -> list[Waypoint]:
     """Carry a side-grasped upright cup over ``place_pos`` (where its bottom centre goes, [m]), set
     it down, open the fingers, back out along the approach and rise."""

@@ -212,20 +212,15 @@ class PickPourPlace(Task):
     def expert_plan(self, data: mujoco.MjData, rng: np.random.Generator) -> list[Waypoint]:
         """Side grasp of the cup on the box, lift, pour into the container by rolling the wrist,
         roll back, carry over the bin and open the fingers, rise. ``rng`` varies the pour angle
-        and the drop point slightly.
-
-        The grasp heading is the first of :data:`~server.sim.tasks._containers.CANDIDATE_HEADINGS`
-        whose plan the robot can follow (rehearsed once per robot and process, from the nominal
-        cup position).
+        and the drop point slightly; the grasp heading is :meth:`heading`'s.
         """
-        cup_pos, _ = self.cup.cup_pose(data)
-        here, current = containers.tool_pose(self.h, data)
-        angle = POUR_ANGLE + rng.uniform(-0.05, 0.05)
+        cup_pos, here, current, angle = containers.pour_start(self.cup, self.h, data, rng, POUR_ANGLE)
         drop = np.array([*BIN.centre, DROP_HEIGHT]) + np.append(rng.uniform(-0.01, 0.01, 2), 0.0)
         return self._plan(cup_pos, here, current, heading=self.heading(), angle=angle, drop=drop)
 
     def heading(self) -> float:
-        """The side-grasp heading [rad] the expert uses on this scene's robot."""
+        """The side-grasp heading [rad] the expert uses on this scene's robot (see
+        :meth:`server.sim.tasks.pouring.Pouring.heading`)."""
         def nominal(heading: float, here: np.ndarray, current: np.ndarray) -> list[Waypoint]:
             cup_pos, drop = np.array([*BOX_CENTRE, BOX_TOP]), np.array([*BIN.centre, DROP_HEIGHT])
             return self._plan(cup_pos, here, current, heading=heading, angle=POUR_ANGLE, drop=drop)

@@ -161,19 +161,16 @@ class Pouring(Task):
 
     def expert_plan(self, data: mujoco.MjData, rng: np.random.Generator) -> list[Waypoint]:
         """Side grasp, lift, carry beside the bowl, roll the wrist 115° to pour, roll back, set the
-        cup down on its spot, open, back off and rise. ``rng`` varies the pour angle slightly.
-
-        The grasp heading is the first of :data:`~server.sim.tasks._containers.CANDIDATE_HEADINGS`
-        whose plan the robot can follow (rehearsed once per robot and process, from the nominal
-        cup position).
+        cup down on its spot, open, back off and rise. ``rng`` varies the pour angle slightly; the
+        grasp heading is :meth:`heading`'s.
         """
-        cup_pos, _ = self.cup.cup_pose(data)
-        here, current = containers.tool_pose(self.h, data)
-        angle = POUR_ANGLE + rng.uniform(-0.05, 0.05)
+        cup_pos, here, current, angle = containers.pour_start(self.cup, self.h, data, rng, POUR_ANGLE)
         return self._plan(cup_pos, here, current, heading=self.heading(), angle=angle)
 
     def heading(self) -> float:
-        """The side-grasp heading [rad] the expert uses on this scene's robot."""
+        """The side-grasp heading [rad] the expert uses on this scene's robot: the first of
+        :data:`~server.sim.tasks._containers.CANDIDATE_HEADINGS` whose plan the robot can follow
+        (rehearsed once per robot and process, from the nominal cup position)."""
         def nominal(heading: float, here: np.ndarray, current: np.ndarray) -> list[Waypoint]:
             return self._plan(np.array([*CUP_SPOT, 0.0]), here, current, heading=heading, angle=POUR_ANGLE)
 
