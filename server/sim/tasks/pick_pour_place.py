@@ -54,14 +54,7 @@ import numpy as np
 from server.sim.builders import SubtaskLatch, add_fixture_box, table_reset_reason
 from server.sim.robots import RobotInfo
 from server.sim.tasks import _containers as containers
-from server.sim.tasks.base import (
-    FELL_OFF_Z,
-    SceneHandles,
-    Task,
-    TaskStatus,
-    Waypoint,
-    register_task,
-)
+from server.sim.tasks.base import FELL_OFF_Z, SceneHandles, Task, TaskStatus, Waypoint, register_task
 from server.sim.tasks.pouring import BEANS, CUP
 
 BOX_CENTRE = (0.42, 0.25)  # [m]

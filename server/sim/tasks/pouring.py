@@ -44,14 +44,7 @@ import numpy as np
 from server.sim.builders import SubtaskLatch, add_marker, table_reset_reason
 from server.sim.robots import RobotInfo
 from server.sim.tasks import _containers as containers
-from server.sim.tasks.base import (
-    FELL_OFF_Z,
-    SceneHandles,
-    Task,
-    TaskStatus,
-    Waypoint,
-    register_task,
-)
+from server.sim.tasks.base import FELL_OFF_Z, SceneHandles, Task, TaskStatus, Waypoint, register_task
 
 CUP = containers.CupGeometry(height=0.10)
 BEANS = containers.BeanSpec(count=20)
