@@ -18,12 +18,12 @@ from dataclasses import dataclass
 
 from models.base import register_action_map
 from models.learned import nets
-from models.learned._base import LearnedActionMap, LearnedMapConfig, check_mlp
-from models.learned.scl import encode, init_encoder, squared_error
+from models.learned._base import check_mlp
+from models.learned.scl import EncodedConfig, EncodedMap, init_encoder
 
 
 @dataclass(frozen=True)
-class CAEConfig(LearnedMapConfig):
+class CAEConfig(EncodedConfig):
     """CAE hyper-parameters.
 
     Attributes:
@@ -35,17 +35,7 @@ class CAEConfig(LearnedMapConfig):
         lipschitz: None (Losey et al. use no bound).
     """
 
-    hidden: tuple[int, ...] = (256, 256)
-    encoder_hidden: tuple[int, ...] = (256, 256)
-    epochs: int = 500
-    learning_rate: float = 1e-3
-    batch_size: int = 256
-    lipschitz: float | None = None
-
-    def __post_init__(self) -> None:
-        super().__post_init__()
-        self._check_sizes("hidden", self.hidden)
-        self._check_sizes("encoder_hidden", self.encoder_hidden)
+    # Every default is EncodedConfig's and LearnedMapConfig's.
 
 
 def decode(ops, params: nets.Params, x_n, z):
@@ -54,19 +44,13 @@ def decode(ops, params: nets.Params, x_n, z):
 
 
 @register_action_map
-class CAEMap(LearnedActionMap):
+class CAEMap(EncodedMap):
     """Conditional autoencoder action map (drifts at zero input by design); see the module docstring."""
 
     name = "cae"
     config_class = CAEConfig
-    requires_checkpoint = True
-    tiny_config = {"hidden": [32, 32], "encoder_hidden": [32, 32], "learning_rate": 3e-3}
     claims = frozenset()
     uses_latent = True
-
-    @classmethod
-    def required_keys(cls) -> tuple[str, ...]:
-        return ("dec.0.weight",)
 
     @classmethod
     def check_params(cls, params, state_dim: int) -> None:
@@ -80,13 +64,6 @@ class CAEMap(LearnedActionMap):
         init_encoder(rng, params, state_dim, config.encoder_hidden)
         return params
 
-    def decode(self, ops, params, x_n, a_n, mode: int):
-        return decode(ops, params, x_n, a_n)
-
     @classmethod
-    def encode(cls, ops, params, x_n, xdot_n):
-        return encode(ops, params, x_n, xdot_n)
-
-    @classmethod
-    def training_loss(cls, ops, params, x_n, xdot_n, config):
-        return squared_error(ops, decode(ops, params, x_n, encode(ops, params, x_n, xdot_n)), xdot_n)
+    def reconstruct(cls, ops, params, x_n, latent):
+        return decode(ops, params, x_n, latent)
