@@ -19,7 +19,7 @@ UPGRADE ?=
 # Any other `uv pip compile` flag, e.g. LOCK_ARGS=--upgrade to move every pin.
 LOCK_ARGS ?=
 
-.PHONY: setup lock serve test bench checkpoints clean
+.PHONY: setup lock serve test bench bench-browser checkpoints clean
 
 setup: $(STAMP)
 
@@ -61,6 +61,10 @@ checkpoints: setup
 
 bench: setup
 	$(BIN)/teleop-study bench --task pick_place --robot panda --seconds 10 --json
+
+# The participant's trial page in headless Chromium: input rate beside the drawing viewer.
+bench-browser: setup
+	$(BIN)/teleop-study bench-browser --viewport 1280x800 900x600 --viewer own-site same-origin
 
 clean:
 	rm -rf $(VENV) $(LOCK_VENV) .pytest_cache

@@ -8,3 +8,4 @@ echo "# load average: $(cut -d' ' -f1-3 /proc/loadavg)"
 "$BIN/teleop-study" bench-latency --probes 200
 "$BIN/teleop-study" bench-sessions --sessions 4 6 8 --seconds 20
 "$BIN/teleop-study" bench-pilot --participants 1 4 8
+"$BIN/teleop-study" bench-browser --viewport 1280x800 900x600 --viewer own-site same-origin

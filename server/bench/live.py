@@ -157,9 +157,9 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-def _serve(n_participants: int, *, task: str, max_sessions: int) -> Served:
+def _serve(n_participants: int, *, task: str, max_sessions: int, same_origin_viewer: bool = False) -> Served:
     """A migrated temporary database, a study with ``n_participants`` past their consent, and the
-    app on a free port."""
+    app on a free port (with ``same_origin_viewer``, the viewer is served from the pages' origin)."""
     import uvicorn
 
     from server.api.app import create_app
@@ -171,7 +171,9 @@ def _serve(n_participants: int, *, task: str, max_sessions: int) -> Served:
     url = f"sqlite:///{Path(tmp.name) / 'bench.db'}"
     upgrade(url)
     port = free_port()
-    settings = Settings(database_url=url, data_dir=Path(tmp.name), port=port)
+    base_url = f"http://127.0.0.1:{port}"
+    settings = Settings(database_url=url, data_dir=Path(tmp.name), port=port,
+                        viewer_base_url=base_url if same_origin_viewer else None)
     app = create_app(settings)
     app.state.max_live_sessions = max_sessions  # read when the app's lifespan starts
     source = BENCH_PROTOCOL.format(task=task)

@@ -1,4 +1,5 @@
-"""Live-teleoperation benchmark subcommands: ``bench-stream``, ``bench-sessions``, ``bench-latency``.
+"""Live-teleoperation benchmark subcommands: ``bench-stream``, ``bench-sessions``, ``bench-latency``,
+``bench-browser``.
 
 They run the real server (app factory, uvicorn, live sessions in their own processes, the viewer
 proxy) against simulated browsers in a separate process; see :mod:`server.bench.live`. They are
@@ -60,6 +61,26 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--task", default="pick_place", help="registered task name (default pick_place)")
     p.set_defaults(func=cmd_latency)
 
+    p = subparsers.add_parser(
+        "bench-browser",
+        help="input rate and viewer frame rate of a trial page in headless Chromium",
+        description=(
+            "Start the web server and open one participant's trial page in headless Debian Chromium "
+            "(/usr/bin/chromium) with the scene visible; start the trial, sweep the simulated stick and "
+            "count, in one window, the input messages reaching the server and the frames the viewer "
+            "draws. Targets at 1280x800: input >= 25 Hz, viewer >= 10 frames/s. --viewer same-origin "
+            "serves the viewer from the page's own origin (one renderer process), for comparison."
+        ),
+    )
+    p.add_argument("--viewport", nargs="+", default=["1280x800"], choices=["1280x800", "900x600"],
+                   help="window sizes to try (default 1280x800)")
+    p.add_argument("--viewer", nargs="+", default=["own-site"], choices=["own-site", "same-origin"],
+                   help="where the viewer is served from (default own-site)")
+    p.add_argument("--seconds", type=float, default=10.0, help="measured window in s (default 10)")
+    p.add_argument("--warmup", type=float, default=3.0, help="warm-up before measuring in s (default 3)")
+    p.add_argument("--task", default="pick_place", help="registered task name (default pick_place)")
+    p.set_defaults(func=cmd_browser)
+
 
 def cmd_stream(args: argparse.Namespace) -> int:
     from server.bench.live import stream_cost
@@ -85,4 +106,15 @@ def cmd_latency(args: argparse.Namespace) -> int:
     from server.bench.live import latency
 
     print(json.dumps(latency(probes=args.probes, load_sessions=args.load_sessions, task=args.task), indent=2))
+    return 0
+
+
+def cmd_browser(args: argparse.Namespace) -> int:
+    from server.bench.browser import trial_page_rates
+
+    for viewer in args.viewer:
+        for viewport in args.viewport:
+            result = trial_page_rates(viewport=viewport, viewer=viewer, seconds=args.seconds,
+                                      warmup_s=args.warmup, task=args.task)
+            print(json.dumps(result), flush=True)
     return 0

@@ -10,7 +10,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Literal
 
-from pydantic import Field, field_validator
+from pydantic import Field, ValidationInfo, field_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
 #: The repository (or installed source tree) root; the demo protocol and data dir default under it.
@@ -37,6 +37,12 @@ class Settings(BaseSettings):
         port: TCP port of the HTTP server.
         public_base_url: Origin that participant links start with (``https://study.example.org``);
             None means ``http://<host>:<port>``.
+        viewer_base_url: Origin the participant's scene viewer is served from (the same server
+            reached under another name, e.g. ``https://viewer.study-example.net``). A viewer from
+            another *site* than the page runs in a browser process of its own, so drawing the scene
+            cannot starve the page's controller input. None derives it from the page's address:
+            ``127.0.0.1`` and ``localhost`` swap (the loopback demo), any other host keeps the
+            page's own origin.
         checkpoint_dir: Directory that relative ``checkpoint:`` paths of protocols resolve against;
             default the checkpoints that ship with the package, wherever it is installed.
         demo_protocol: Protocol that ``serve`` creates as a study when no study of its name exists.
@@ -60,6 +66,7 @@ class Settings(BaseSettings):
     host: str = "127.0.0.1"
     port: int = Field(default=8000, ge=1, le=65535)
     public_base_url: str | None = None
+    viewer_base_url: str | None = None
     checkpoint_dir: Path = SHIPPED_CHECKPOINT_DIR
     demo_protocol: Path = PROJECT_ROOT / "study_protocols" / "demo.yaml"
     auth_token_ttl_s: float = Field(default=12 * 3600.0, gt=0, allow_inf_nan=False)
@@ -69,13 +76,13 @@ class Settings(BaseSettings):
     forwarded_allow_ips: str = ""
     secure_cookies: bool | None = None
 
-    @field_validator("public_base_url")
+    @field_validator("public_base_url", "viewer_base_url")
     @classmethod
-    def _strip_slash(cls, value: str | None) -> str | None:
+    def _strip_slash(cls, value: str | None, info: ValidationInfo) -> str | None:
         if value is None:
             return None
         if not value.startswith(("http://", "https://")):
-            raise ValueError(f"public_base_url must start with http:// or https://, got {value!r}")
+            raise ValueError(f"{info.field_name} must start with http:// or https://, got {value!r}")
         return value.rstrip("/")
 
     @property

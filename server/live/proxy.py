@@ -29,9 +29,11 @@ def viser_subprotocol(websocket: WebSocket) -> str | None:
     return None
 
 
-#: Participants see the scene only: viser's own panel and notifications are hidden.
+#: Participants see the scene only: viser's own panel (floating, or the bottom sheet it shows in a
+#: narrow window) and notifications are hidden.
 VIEWER_STYLE = (
-    b"<style>.mantine-Notifications-root,[data-testid=\"floating-panel\"]{display:none!important}"
+    b"<style>.mantine-Notifications-root,[data-testid=\"floating-panel\"],"
+    b".mantine-Paper-root[style*=\"position: fixed\"]{display:none!important}"
     b"body{background:#e9edf2}</style>"
 )
 

@@ -42,6 +42,15 @@ def quiet_viser():
             rich.reconfigure()
 
 
+def configure_lean_rendering(server) -> None:
+    """What the browser draws per frame, kept cheap for a weak (or software) GPU: no shadows (the
+    default lights' three shadow cascades are three more passes over the scene every frame) and no
+    environment map (image-based lighting samples it for every pixel): the two default lights
+    light the scene. Together they halve a software-rendered frame's time at full resolution."""
+    server.scene.configure_default_lights(enabled=True, cast_shadow=False)
+    server.scene.configure_environment_map(None)
+
+
 def _no_share_url(verbose: bool = True) -> None:
     """Stands in for ``ViserServer.request_share_url``: a session's viewer is never shared."""
     return None
@@ -88,8 +97,8 @@ class SceneStreamer:
     Args:
         model: The compiled scene.
         data: Its state, read at :meth:`start` (static geometry) and at every :meth:`push`.
-        camera: Initial viewpoint as (position, look_at) in [m]; defaults to the model's camera
-            named ``overview`` when there is one.
+        camera: Initial viewpoint as (position, look_at) in [m]; defaults to
+            :func:`behind_base_camera`.
         host: Interface to bind; loopback by default and by design.
     """
 
@@ -106,7 +115,7 @@ class SceneStreamer:
         self.host = host
         self.batches: list[GeomBatch] = scene_batches(model)
         self.dynamic = [b for b in self.batches if b.dynamic]
-        self.camera = camera or _overview_camera(model)
+        self.camera = camera or behind_base_camera(model)
         self.stats = StreamStats()
         self._server = None
         self._handles: list = []
@@ -132,6 +141,7 @@ class SceneStreamer:
         self.port = int(server.get_port())
         server.gui.configure_theme(show_logo=False, show_share_button=False, dark_mode=False)
         server.gui.main_panel.minimize()
+        configure_lean_rendering(server)
         self._set_camera()
         self._add_geometry()
         return self.port
@@ -149,7 +159,7 @@ class SceneStreamer:
         self.model, self.data = model, data
         self.batches = scene_batches(model)
         self.dynamic = [b for b in self.batches if b.dynamic]
-        self.camera = _overview_camera(model)
+        self.camera = behind_base_camera(model)
         if self._server is not None:
             self._set_camera()
             self._add_geometry()
@@ -177,8 +187,8 @@ class SceneStreamer:
                     batched_opacities=batch.opacities if (batch.opacities < 1.0).any() else None,
                     flat_shading=mesh.flat_shading,
                     lod="off",
-                    cast_shadow=batch.dynamic,
-                    receive_shadow=True,
+                    cast_shadow=False,
+                    receive_shadow=False,
                 )
                 self._handles.append(handle)
         self._dynamic_handles = [h for h, b in zip(self._handles, self.batches) if b.dynamic]
@@ -244,17 +254,21 @@ class SceneStreamer:
 
 
 #: Where the live view looks: the middle of the robot's workspace on the table, in [m].
-WORKSPACE_CENTRE = np.array([0.3, 0.0, 0.1])
-#: Distance of the live view's camera from :data:`WORKSPACE_CENTRE`, in [m].
-VIEW_DISTANCE_M = 1.7
+WORKSPACE_CENTRE = np.array([0.35, 0.0, 0.05])
+#: The live view's camera relative to the robot's base, in [m]: behind it (-x) and above, on the
+#: base's x-z plane, so that it looks along +x. The controls are drawn for this view: stick right
+#: moves the gripper to the robot's right (-y), which is screen-right; forward moves it away (+x).
+CAMERA_FROM_BASE = np.array([-0.85, 0.0, 0.95])
 
 
-def _overview_camera(model: mujoco.MjModel) -> tuple[np.ndarray, np.ndarray]:
-    """(position, look_at): the workspace seen from the direction of the model's ``overview``
-    camera (or from the front right), :data:`VIEW_DISTANCE_M` away."""
+def behind_base_camera(model: mujoco.MjModel) -> tuple[np.ndarray, np.ndarray]:
+    """(position, look_at) in [m]: the participant's view from behind and above the robot's base
+    (the body ``robot_base``; the world origin when a model has none), looking along +x at
+    :data:`WORKSPACE_CENTRE` offset by the base's y."""
     try:
-        direction = np.array(model.cam_pos[model.camera("overview").id], dtype=float) - WORKSPACE_CENTRE
+        base = np.array(model.body("robot_base").pos, dtype=float)
     except KeyError:
-        direction = np.array([1.6, -1.2, 1.0])
-    direction /= np.linalg.norm(direction)
-    return WORKSPACE_CENTRE + VIEW_DISTANCE_M * direction, WORKSPACE_CENTRE.copy()
+        base = np.zeros(3)
+    look_at = WORKSPACE_CENTRE + np.array([base[0], base[1], 0.0])
+    position = np.array([base[0], base[1], 0.0]) + CAMERA_FROM_BASE
+    return position, look_at

@@ -44,6 +44,7 @@ from server.storage.tables import Participant
 from server.web.input_pump import pump_input
 from server.web.rendering import origin_allowed, read_form, render, static_response, viewer_response
 from server.web.runtime import ParticipantBinding, WebRuntime
+from server.web.viewer_origin import page_origin, viewer_framers, viewer_origin
 
 log = logging.getLogger(__name__)
 
@@ -54,6 +55,9 @@ HUD_FIELDS = ("state", "label", "connected", "time_left_s", "time_limit_s", "mod
               "mode_label", "subtasks", "allow_reset", "key")
 #: The fields of how the last attempt ended that the HUD may see.
 HUD_END_FIELDS = ("key", "reason", "interrupted", "interruption", "success", "saved", "error")
+
+#: viser's client options (URL parameters).
+VIEWER_QUERY = "hideViserLogo"
 
 router = APIRouter(include_in_schema=False)
 
@@ -118,12 +122,14 @@ def participant_page(token: str, request: Request) -> Response:
             return render("message.html", title=view.protocol.title, heading="Thank you",
                           message="Your participation has ended. You can close this page.")
         runs.touch(db, view.participant)
-        return _render_step(view, token)
+        return _render_step(view, token, viewer=viewer_origin(runtime.settings, page_origin(request)))
     finally:
         db.close()
 
 
-def _render_step(view: flow.ParticipantView, token: str, **extra) -> Response:
+def _render_step(view: flow.ParticipantView, token: str, *, viewer: str | None = None, **extra) -> Response:
+    """The page of the participant's current step; ``viewer`` is the origin a trial page loads its
+    scene viewer from (this server's own when None)."""
     step = view.step
     common = _common(view, token)
     if step is None:
@@ -136,10 +142,11 @@ def _render_step(view: flow.ParticipantView, token: str, **extra) -> Response:
                       idempotency_key=flow.new_idempotency_key(), **common)
     if step.kind == "survey":
         return _render_survey(view, token, **extra)
-    return _render_trial(view, token)
+    return _render_trial(view, token, viewer=viewer or "")
 
 
-def _render_trial(view: flow.ParticipantView, token: str) -> Response:
+def _render_trial(view: flow.ParticipantView, token: str, *, viewer: str) -> Response:
+    """The trial page; its scene viewer comes from the origin ``viewer``."""
     step = view.step
     task = get_task(step.task)
     block = view.block()
@@ -147,6 +154,8 @@ def _render_trial(view: flow.ParticipantView, token: str) -> Response:
     minutes, seconds = divmod(int(math.ceil(limit)), 60)
     return render(
         "trial.html",
+        frame_origin=viewer,
+        viewer_origin=viewer,
         heading=view.trial_heading(),
         task_description=task.description,
         block_instructions=block.instructions if block is not None and view.first_of_block() else "",
@@ -155,7 +164,7 @@ def _render_trial(view: flow.ParticipantView, token: str) -> Response:
         multi_mode=bool(step.n_modes and step.n_modes > 1),
         allow_reset=bool(step.allow_reset) if step.allow_reset is not None else True,
         input_url=f"{_base(token)}/input",
-        viewer_url=f"{_base(token)}/viewer/?hideViserLogo",
+        viewer_url=f"{viewer}{_base(token)}/viewer/?{VIEWER_QUERY}",
         **_common(view, token),
     )
 
@@ -297,7 +306,7 @@ def viewer_page(token: str, request: Request) -> Response:
     if loaded is None:
         return _not_found()
     loaded[0].close()
-    return viewer_response(request)
+    return viewer_response(request, viewer_framers(runtime.settings, page_origin(request)))
 
 
 async def _participant_for_socket(websocket: WebSocket, token: str) -> Participant | None:

@@ -7,6 +7,7 @@ memory with a content hash in their URL, so browsers cache them until they chang
 from __future__ import annotations
 
 import functools
+import gzip
 import hashlib
 import re
 from importlib import resources
@@ -25,6 +26,7 @@ STATIC_FILES = {
     "style.css": "text/css; charset=utf-8",
     "controller.js": "text/javascript; charset=utf-8",
     "trial.js": "text/javascript; charset=utf-8",
+    "viewer_resolution.js": "text/javascript; charset=utf-8",
     "instructions.js": "text/javascript; charset=utf-8",
     "survey.js": "text/javascript; charset=utf-8",
     "live.js": "text/javascript; charset=utf-8",
@@ -50,17 +52,18 @@ async def read_form(request: Request, *, max_bytes: int, max_fields: int) -> dic
         raise HTTPException(status_code=400, detail=f"the form has more than {max_fields} fields") from None
     return {key: values[-1] for key, values in parsed.items()}
 
-#: Participant and dashboard pages: no third-party anything; the scene iframe is same-origin.
+#: Participant and dashboard pages: no third-party anything; the scene iframe comes from this
+#: server, under its own origin or the viewer's (see :mod:`server.web.viewer_origin`).
 PAGE_CSP = (
     "default-src 'self'; script-src 'self'; style-src 'self' 'unsafe-inline'; img-src 'self' data:; "
-    "connect-src 'self'; frame-src 'self'; frame-ancestors 'none'; form-action 'self'; "
+    "connect-src 'self'; frame-src 'self'{frame_src}; frame-ancestors 'none'; form-action 'self'; "
     "base-uri 'none'; object-src 'none'"
 )
 #: viser's client is one HTML file with inline scripts, a WebAssembly decoder and blob workers.
 VIEWER_CSP = (
     "default-src 'self'; script-src 'self' 'unsafe-inline' 'unsafe-eval' 'wasm-unsafe-eval' blob:; "
     "worker-src 'self' blob:; style-src 'self' 'unsafe-inline'; img-src 'self' data: blob:; "
-    "connect-src 'self' data: blob:; font-src 'self' data:; frame-ancestors 'self'; object-src 'none'"
+    "connect-src 'self' data: blob:; font-src 'self' data:; frame-ancestors 'self'{framers}; object-src 'none'"
 )
 
 
@@ -119,15 +122,20 @@ def _environment():
     return env
 
 
-def render(name: str, *, status_code: int = 200, **context) -> HTMLResponse:
-    """Render a template as a page with the project's security headers."""
+def render(name: str, *, status_code: int = 200, frame_origin: str | None = None, **context) -> HTMLResponse:
+    """Render a template as a page with the project's security headers; ``frame_origin`` is one
+    more origin the page may frame (the scene viewer's)."""
     html = _environment().get_template(name).render(**context)
-    return HTMLResponse(html, status_code=status_code, headers=page_headers())
+    return HTMLResponse(html, status_code=status_code, headers=page_headers(frame_origin))
 
 
-def page_headers() -> dict[str, str]:
+def _csp_sources(origins) -> str:
+    return "".join(f" {origin}" for origin in origins)
+
+
+def page_headers(frame_origin: str | None = None) -> dict[str, str]:
     return {
-        "Content-Security-Policy": PAGE_CSP,
+        "Content-Security-Policy": PAGE_CSP.format(frame_src=_csp_sources([frame_origin] if frame_origin else [])),
         "X-Content-Type-Options": "nosniff",
         "Referrer-Policy": "same-origin",
         "Cache-Control": "no-store",
@@ -147,11 +155,23 @@ def origin_allowed(request: Request, public_base_url: str | None) -> bool:
     return same_origin(origin, request.headers.get("host", ""), public_base_url)
 
 
-def viewer_response(request: Request) -> Response:
-    """viser's client page (gzipped when the browser accepts it), for every scene viewer."""
-    raw, gzipped = viewer_html()
+@functools.lru_cache(maxsize=1)
+def probed_viewer_html() -> tuple[bytes, bytes]:
+    """:func:`~server.live.proxy.viewer_html` with ``viewer_probe.js`` inlined (the viewer may be
+    of another origin than its page, whose scripts then cannot reach into it): (raw, gzipped)."""
+    raw = viewer_html()[0]
+    script = b"<script>" + static_bytes("viewer_probe.js") + b"</script>"
+    head_end = raw.find(b"</head>")
+    raw = raw[:head_end] + script + raw[head_end:] if head_end >= 0 else raw
+    return raw, gzip.compress(raw, compresslevel=6)
+
+
+def viewer_response(request: Request, framers: list[str] = ()) -> Response:
+    """viser's client page (gzipped when the browser accepts it), for every scene viewer; pages of
+    ``framers`` (origins) may frame it besides this origin's own."""
+    raw, gzipped = probed_viewer_html()
     headers = {
-        "Content-Security-Policy": VIEWER_CSP,
+        "Content-Security-Policy": VIEWER_CSP.format(framers=_csp_sources(framers)),
         "X-Content-Type-Options": "nosniff",
         "Referrer-Policy": "same-origin",
         "Cache-Control": "private, max-age=3600",

@@ -4,49 +4,18 @@ gamepad."""
 
 from __future__ import annotations
 
-import contextlib
 import socket
 import threading
 import time
-from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
 from fastapi import FastAPI
 
+# The browser, its flags and the simulated gamepad are the browser benchmark's (one definition).
+from server.bench.browser import CHROMIUM, CHROMIUM_ARGS, FAKE_GAMEPAD, chromium, wait_until  # noqa: F401
 from server.core.config import Settings
 from server.storage import upgrade
-
-CHROMIUM = Path("/usr/bin/chromium")
-CHROMIUM_ARGS = [
-    "--headless",
-    "--no-sandbox",
-    "--disable-gpu",
-    "--disable-background-networking",
-    "--disable-component-update",
-    "--disable-sync",
-    "--no-first-run",
-]
-
-#: Replaces the Gamepad API with one standard-mapping pad the test drives through window.__pad.
-FAKE_GAMEPAD = """
-(() => {
-  const buttons = Array.from({length: 17}, () => ({pressed: false, touched: false, value: 0}));
-  const pad = {id: "Simulated gamepad (STANDARD GAMEPAD)", index: 0, connected: true, mapping: "standard",
-               timestamp: 0, axes: [0, 0, 0, 0], buttons, vibrationActuator: null};
-  window.__pad = {
-    pad,
-    setAxes(x, y) { pad.axes[0] = x; pad.axes[1] = y; pad.timestamp = performance.now(); },
-    setButton(i, pressed, value) {
-      pad.buttons[i] = {pressed, touched: pressed, value: value === undefined ? (pressed ? 1 : 0) : value};
-      pad.timestamp = performance.now();
-    },
-  };
-  Object.defineProperty(Navigator.prototype, "getGamepads", {
-    configurable: true, value: function () { return [pad, null, null, null]; },
-  });
-})();
-"""
 
 
 def free_port() -> int:
@@ -112,31 +81,6 @@ class ServerThread:
     def __exit__(self, *exc) -> None:
         self.server.should_exit = True
         self.thread.join(20)
-
-
-@contextlib.contextmanager
-def chromium() -> Iterator:
-    """A headless Debian Chromium driven by Playwright."""
-    from playwright.sync_api import sync_playwright
-
-    with sync_playwright() as p:
-        browser = p.chromium.launch(executable_path=str(CHROMIUM), args=CHROMIUM_ARGS)
-        try:
-            yield browser
-        finally:
-            browser.close()
-
-
-def wait_until(predicate, *, timeout_s: float = 10.0, interval_s: float = 0.05, message: str = "condition"):
-    """Poll ``predicate`` until it returns a truthy value; that value is returned."""
-    deadline = time.monotonic() + timeout_s
-    while True:
-        value = predicate()
-        if value:
-            return value
-        if time.monotonic() > deadline:
-            raise AssertionError(f"timed out after {timeout_s} s waiting for {message}")
-        time.sleep(interval_s)
 
 
 def complete_page_steps(base_url: str, token: str) -> None:

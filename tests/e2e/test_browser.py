@@ -27,7 +27,6 @@ from tests.e2e.support import (
     ServerThread,
     answer_survey,
     build_app,
-    chromium,
     complete_page_steps,
     create_study,
     drive_trial,
@@ -65,12 +64,6 @@ def site(tmp_path_factory):
     with ServerThread(app, free_port()) as server:
         people = create_study(app, PROTOCOL, 6, server.url)
         yield app, server, people
-
-
-@pytest.fixture(scope="module")
-def browser():
-    with chromium() as browser:
-        yield browser
 
 
 @pytest.fixture
@@ -263,14 +256,14 @@ def test_reloading_resumes_at_the_first_unfinished_step(site, page, shots):
     app, server, people = site
     person = people[3]
     complete_page_steps(server.url, person.token)
-    page.add_init_script(HIDE_VIEWER_SCRIPT)
+    # The viewer stays visible: Start is enabled only once it has drawn the scene.
     page.goto(link_of(server, person))
     session = session_of(app, person.token)
-    until_js(page, "!document.getElementById('intro-start').disabled", timeout_s=30)
+    until_js(page, "!document.getElementById('intro-start').disabled", timeout_s=90)
     page.click("#intro-start")
     wait_until(lambda: session.snapshot().state == "running", message="the trial to start")
     page.reload()  # a crash or an accidental reload in the middle of the trial
-    until_js(page, "!document.getElementById('intro-start').disabled", timeout_s=30)
+    until_js(page, "!document.getElementById('intro-start').disabled", timeout_s=90)
     assert "Practice · trial 1 of 1" in page.locator(".hud-heading").inner_text()
 
     from sqlalchemy import select

@@ -66,6 +66,13 @@ export class Controller {
     this.keys.delete(event.code);
   }
 
+  /** A key the scene viewer's frame forwarded (it may be of another origin, so attach() cannot). */
+  viewerKey(kind, code, repeat) {
+    const event = { code: String(code), repeat: Boolean(repeat), target: null, preventDefault() {} };
+    if (kind === "keydown") this.keyDown(event);
+    else if (kind === "keyup") this.keyUp(event);
+  }
+
   /** Hold a button down for `ms` milliseconds (on-screen buttons). */
   pulse(name, ms = 150) {
     this.pulses[name] = performance.now() + ms;

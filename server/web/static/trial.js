@@ -1,6 +1,7 @@
 // The trial page: polls the controller every animation frame, streams it over the input
 // websocket and draws the HUD from the server's status messages.
 import { Controller } from "./controller.js";
+import { ViewerResolution } from "./viewer_resolution.js";
 
 const root = document.getElementById("trial");
 const nextUrl = root.dataset.nextUrl;
@@ -33,13 +34,24 @@ let status = { state: "connecting" };
 let reconnectDelay = 500;
 let finished = false;
 
-// Keys pressed while the scene (an iframe of the same origin) has focus count too.
+// The viewer (viser's client, usually from another origin and then in a process of its own) posts
+// its keys, when it first drew the scene and how fast it draws (see viewer_probe.js).
 const viewer = el("viewer");
-viewer.addEventListener("load", () => {
-  try {
-    controller.attach(viewer.contentWindow);
-  } catch (err) {
-    /* not same-origin: keys work when the page has focus */
+const viewerOrigin = root.dataset.viewerOrigin;
+const scene = { drawn: false, fps: null };
+const resolution = new ViewerResolution(viewer.parentElement);
+window.addEventListener("message", (event) => {
+  if (event.source !== viewer.contentWindow || event.origin !== viewerOrigin) return;
+  const message = event.data || {};
+  if (message.source !== "teleop-viewer") return;
+  if (message.type === "key") controller.viewerKey(message.kind, message.code, message.repeat);
+  else if (message.type === "blur") controller.keys.clear();
+  else if (message.type === "first-frame") {
+    scene.drawn = true;
+    render(status);
+  } else if (message.type === "frame-rate" && Number.isFinite(message.fps)) {
+    scene.fps = message.fps;
+    resolution.report(message.frame_ms);
   }
 });
 
@@ -89,7 +101,7 @@ function send(now) {
   const message = {
     axes: [round(state.axes[0]), round(state.axes[1])],
     trigger: round(state.trigger),
-    buttons: state.buttons,
+    buttons: startAllowed() ? state.buttons : { ...state.buttons, start: false },
   };
   const text = JSON.stringify(message);
   const buttons = JSON.stringify(message.buttons);
@@ -105,6 +117,11 @@ function send(now) {
     lastSentAt = now;
   }
   updateInputStatus(state);
+}
+
+/** The start button counts while a trial runs (to finish it) and, before, once the scene is drawn. */
+function startAllowed() {
+  return status.state === "running" || scene.drawn;
 }
 
 function round(v) {
@@ -156,10 +173,12 @@ function render(next) {
     if (li) li.classList.toggle("done", Boolean(item.done));
   }
   resetButton.disabled = next.state !== "running";
-  const ready = next.state === "ready" && next.connected;
+  // A trial starts only once the viewer has drawn the scene: nobody starts behind a blank view.
+  const ready = next.state === "ready" && next.connected && scene.drawn;
   startButton.disabled = !(ready || next.state === "running");
   startButton.textContent = next.state === "running" ? "Finish early" : "Start trial";
   introStart.disabled = !ready;
+  introStart.textContent = scene.drawn ? "Start trial" : "Loading the scene…";
   root.dataset.state = next.state;
 
   if (next.state === "running") {

@@ -1,0 +1,135 @@
+"""Browser tests of issue 16's participant side: the trial page with the scene *visible* in headless
+Debian Chromium (software WebGL, a shared 2-core machine), the camera, the Start button, the system
+check and the smaller page fixes.
+
+Unlike ``test_browser.py``, which hides the viewer to time the page's own input, these tests leave
+it drawing: that the controls stay live beside it is what they check.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from server.bench.browser import measure_page, open_trial, viewer_out_of_process
+from tests.e2e.support import CHROMIUM, ServerThread, build_app, create_study, free_port, make_settings
+from tests.e2e.support import complete_page_steps, wait_until
+
+pytestmark = [
+    pytest.mark.browser,
+    pytest.mark.skipif(not CHROMIUM.exists(), reason="needs Debian's chromium (apt-get install chromium)"),
+]
+
+PROTOCOL = Path(__file__).with_name("protocol_e2e.yaml")
+#: The issue's targets with the viewer visible at 1280x800.
+MIN_INPUT_HZ = 25.0
+MIN_VIEWER_FPS = 10.0
+
+
+@pytest.fixture(scope="module")
+def site(tmp_path_factory):
+    app = build_app(make_settings(tmp_path_factory.mktemp("online")))
+    with ServerThread(app, free_port()) as server:
+        yield app, server, create_study(app, PROTOCOL, 8, server.url)
+
+
+def session_getter(app, token):
+    from server.services.enrolment import participant_by_token
+
+    def session_of():
+        with app.state.session_factory() as db:
+            participant_id = participant_by_token(db, token).id
+        return wait_until(lambda: app.state.web.binding(participant_id), timeout_s=60,
+                          message="a live session").session
+
+    return session_of
+
+
+def test_the_controls_stay_live_beside_the_drawing_viewer(site, browser):
+    """Viewer visible at 1280x800: the viewer runs in a renderer process of its own (another site
+    than the page), and the input reaches the server at >= 25 Hz while the arm moves and the viewer
+    draws. The frame rate is measured and printed; the benchmark records it."""
+    app, server, people = site
+    person = people[0]
+    complete_page_steps(server.url, person.token)
+    page_url = f"{server.url}/p/{person.token}"
+    context, page, session = open_trial(browser, page_url, (1280, 800), session_getter(app, person.token))
+    try:
+        assert viewer_out_of_process(browser)
+        viewer_src = page.get_attribute("#viewer", "src")
+        assert viewer_src.startswith(server.url.replace("127.0.0.1", "localhost") + f"/p/{person.token}/viewer/")
+        measure_page(page, session, seconds=2.0)  # the resolution adapts to the frame time
+        rates = measure_page(page, session, seconds=6.0)
+        scale = page.evaluate("document.querySelector('.viewer').dataset.scale || 1")
+        print(f"input {rates['input_hz']:.1f} Hz, viewer {rates['viewer_fps']:.1f} frames/s, scale {scale}")
+        assert rates["input_hz"] >= MIN_INPUT_HZ, rates
+        assert rates["viewer_fps"] >= 1.0, rates  # it draws; >= 10 is the benchmark's figure
+    finally:
+        context.close()
+
+
+def new_page(browser, viewport=(1280, 800)):
+    from server.bench.browser import FAKE_GAMEPAD
+
+    context = browser.new_context(viewport={"width": viewport[0], "height": viewport[1]})
+    context.add_init_script(FAKE_GAMEPAD)
+    context.set_default_timeout(120_000)
+    return context, context.new_page()
+
+
+def until_js(page, expression: str, timeout_s: float = 60.0):
+    """Poll a page expression (the pages' CSP forbids the string eval of ``wait_for_function``)."""
+    from playwright.sync_api import Error
+
+    def check() -> bool:
+        try:
+            return page.evaluate(f"() => Boolean({expression})")
+        except Error:  # navigating
+            return False
+
+    return wait_until(check, timeout_s=timeout_s, message=expression)
+
+
+#: Put first into the viewer's page: its websocket never connects, so no scene arrives.
+NO_WEBSOCKET = b"<script>window.WebSocket = function () { throw new Error('blocked by the test'); };</script>"
+
+
+def block_scene_stream(route):
+    response = route.fetch()
+    body = response.body()
+    head = body.find(b"<head>") + len(b"<head>")
+    headers = {k: v for k, v in response.headers.items() if k.lower() not in ("content-encoding", "content-length")}
+    route.fulfill(status=response.status, headers=headers, body=body[:head] + NO_WEBSOCKET + body[head:])
+
+
+def test_start_waits_for_the_first_drawn_frame(site, browser):
+    """With the scene's stream blocked the session is ready but nothing is drawn: Start stays
+    disabled (button and gamepad); once the viewer draws the scene, Start is enabled."""
+    import time
+
+    app, server, people = site
+    person = people[1]
+    complete_page_steps(server.url, person.token)
+    context, page = new_page(browser)
+    try:
+        context.route("**/viewer/?*", block_scene_stream)
+        page.goto(f"{server.url}/p/{person.token}")
+        session = session_getter(app, person.token)()
+        wait_until(lambda: session.snapshot().state == "ready" and session.snapshot().connected,
+                   timeout_s=60, message="a ready session")
+        assert session.viewer_clients() == 0
+        time.sleep(4)  # the viewer's page has loaded and drawn its empty canvas by now
+        assert page.evaluate("document.getElementById('intro-start').disabled")
+        assert page.evaluate("document.getElementById('start-button').disabled")
+        assert page.locator("#intro-start").inner_text() == "Loading the scene…"
+        page.evaluate("window.__pad.setButton(9, true)")
+        time.sleep(0.5)
+        page.evaluate("window.__pad.setButton(9, false)")
+        assert session.snapshot().state == "ready"  # the gamepad's Start did not start it either
+        context.unroute_all()
+        page.reload()
+        until_js(page, "!document.getElementById('intro-start').disabled", timeout_s=120)
+        assert page.locator("#intro-start").inner_text() == "Start trial"
+    finally:
+        context.close()
