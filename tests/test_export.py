@@ -210,10 +210,10 @@ def test_command_line_from_empty_database_to_export(tmp_path):
     url = f"sqlite:///{tmp_path / 'cli.db'}"
     refused = run_cli("enroll", "demo", "--n", "1", "--db", url, cwd=tmp_path)
     assert refused.returncode == 2
-    assert f"is at schema revision (none), not 0003; run: teleop-study db upgrade --db {url}" in refused.stderr
+    assert f"is at schema revision (none), not 0004; run: teleop-study db upgrade --db {url}" in refused.stderr
 
     upgraded = run_cli("db", "upgrade", "--db", url, cwd=tmp_path)
-    assert upgraded.returncode == 0 and upgraded.stdout.strip() == f"database {url} is at revision 0003 (head)"
+    assert upgraded.returncode == 0 and upgraded.stdout.strip() == f"database {url} is at revision 0004 (head)"
 
     user = run_cli("user", "create", "--db", url, "--username", "boss", "--role", "admin", cwd=tmp_path)
     assert user.returncode == 0 and "created admin account 'boss'" in user.stdout

@@ -140,6 +140,11 @@ class ParticipantPublic(Public):
     next_step: str | None
     created_at: dt.datetime
     last_seen_at: dt.datetime | None
+    system_check: dict[str, Any] | None = Field(
+        default=None,
+        description="The latest system check before consent (protocols with an online: block): passed, "
+                    "reasons (why not), webgl, frame_rate_fps [1/s], window_width_px, window_height_px [px], "
+                    "controller, at; null before any.")
 
 
 class LinkPublic(Public):

@@ -478,6 +478,34 @@ class Cohort(StrictModel):
     block_order: CounterbalanceField | None = None
 
 
+class OnlineRequirements(StrictModel):
+    """What an online study asks of a participant's computer, checked in the browser before the
+    consent page (a failed check is stored and shown to the experimenter), and what the panel
+    needs to hear back."""
+
+    estimated_duration_min: int | None = Field(
+        default=None, ge=1, le=600,
+        description="How long the whole study takes, in [min]; shown on the consent page.")
+    completion_code: Annotated[str, StringConstraints(pattern=r"^[A-Za-z0-9_-]{1,64}$")] | None = Field(
+        default=None,
+        description="Code shown on the final page for the participant to enter on the panel (letters, "
+                    "digits, '-' and '_', at most 64).")
+    require_webgl: bool = Field(
+        default=True, description="Whether the browser must offer WebGL (the scene viewer needs it).")
+    min_frame_rate_fps: float = Field(
+        default=10.0, ge=0, le=240, allow_inf_nan=False,
+        description="Frames per second, in [1/s], that the browser must draw a test scene at; 0 skips it.")
+    min_window_width_px: int = Field(
+        default=900, ge=0, le=10_000,
+        description="Smallest browser window width, in CSS pixels [px].")
+    min_window_height_px: int = Field(
+        default=600, ge=0, le=10_000,
+        description="Smallest browser window height, in CSS pixels [px].")
+    require_controller: bool = Field(
+        default=True,
+        description="Whether the participant must show a working controller (press a gamepad button or a key).")
+
+
 class Protocol(StrictModel):
     """A whole study.
 
@@ -494,6 +522,8 @@ class Protocol(StrictModel):
         consent: Consent text shown first; the participant must accept it.
         instructions: Instructions shown after consent.
         completion_url: Where participants go at the end (an online panel's completion link).
+        online: The system check before consent, the estimated duration and the completion code;
+            None runs no check.
         allow_reset: Whether the reset button works, unless a block says otherwise.
         label_format: Neutral label pattern; ``{letter}`` is the condition's letter (see Condition.label).
         practice: Practice on a held-out map and task before the blocks.
@@ -516,6 +546,9 @@ class Protocol(StrictModel):
     consent: Annotated[str, StringConstraints(min_length=1, max_length=50_000)]
     instructions: Annotated[str, StringConstraints(min_length=1, max_length=50_000)]
     completion_url: Annotated[str, StringConstraints(pattern=r"^https?://\S+$", max_length=2000)] | None = None
+    online: OnlineRequirements | None = Field(
+        default=None, description="System check before consent, estimated duration and completion code; "
+                                  "None runs no check.")
     allow_reset: bool = True
     label_format: Annotated[str, StringConstraints(pattern=r".*\{letter\}.*", max_length=40)] = "Interface {letter}"
     practice: Practice | None = None

@@ -172,6 +172,9 @@ class Participant(Base):
     status: Mapped[str] = mapped_column(String(16), default="enrolled")
     # A simulated participant (``teleop-study pilot``); everything it produced is marked in exports.
     simulated: Mapped[bool] = mapped_column(Boolean, default=False, server_default=text("false"))
+    # The latest system check before consent (protocols with an ``online:`` block): what the browser
+    # measured, whether it passed and why not; None before any.
+    system_check: Mapped[dict[str, Any] | None] = mapped_column(JSON)
     created_at: Mapped[dt.datetime] = mapped_column(Timestamp, default=utcnow)
     started_at: Mapped[dt.datetime | None] = mapped_column(Timestamp)
     completed_at: Mapped[dt.datetime | None] = mapped_column(Timestamp)

@@ -37,7 +37,7 @@ from server.live.proxy import relay_viewer
 from server.live.snapshot import SessionSnapshot
 from server.protocols import SurveyAnswerError, get_instrument
 from server.services import participation as flow  # the participant-flow use cases
-from server.services import runs
+from server.services import runs, system_check
 from server.services.errors import ConflictError, NotFoundError
 from server.sim.tasks import get_task
 from server.storage.tables import Participant
@@ -122,9 +122,18 @@ def participant_page(token: str, request: Request) -> Response:
             return render("message.html", title=view.protocol.title, heading="Thank you",
                           message="Your participation has ended. You can close this page.")
         runs.touch(db, view.participant)
+        if _needs_system_check(view):
+            return render("check.html", online=view.protocol.online, **_common(view, token))
         return _render_step(view, token, viewer=viewer_origin(runtime.settings, page_origin(request)))
     finally:
         db.close()
+
+
+def _needs_system_check(view: flow.ParticipantView) -> bool:
+    """A protocol with an ``online:`` block checks the computer before consent, until it passes."""
+    step = view.step
+    return (view.protocol.online is not None and step is not None and step.kind == "consent"
+            and not system_check.passed(view.participant))
 
 
 def _render_step(view: flow.ParticipantView, token: str, *, viewer: str | None = None, **extra) -> Response:
@@ -133,9 +142,13 @@ def _render_step(view: flow.ParticipantView, token: str, *, viewer: str | None =
     step = view.step
     common = _common(view, token)
     if step is None:
-        return render("done.html", completion_url=view.protocol.completion_url, **common)
+        online = view.protocol.online
+        return render("done.html", completion_url=view.protocol.completion_url,
+                      completion_code=online.completion_code if online else None, **common)
     if step.kind == "consent":
+        online = view.protocol.online
         return render("consent.html", consent=view.protocol.consent,
+                      duration_min=online.estimated_duration_min if online else None,
                       idempotency_key=flow.new_idempotency_key(), error=extra.get("error"), **common)
     if step.kind == "instructions":
         return render("instructions.html", instructions=view.protocol.instructions,
@@ -202,6 +215,48 @@ def _check_post(request: Request) -> Response | None:
     return None
 
 
+async def _handle_post(token: str, request: Request, handle) -> Response:
+    """A participant form post: the origin check, the form, then ``handle(db, view, form)`` in a
+    worker thread with the participant's view (an unknown token gets the 404 page)."""
+    refused = _check_post(request)
+    if refused is not None:
+        return refused
+    form = await _form(request)
+    runtime = _runtime(request)
+
+    def run() -> Response:
+        loaded = _load(runtime, token)
+        if loaded is None:
+            return _not_found()
+        db, view = loaded
+        try:
+            return handle(db, view, form)
+        finally:
+            db.close()
+
+    return await run_in_threadpool(run)
+
+
+@router.post("/p/{token}/check")
+async def post_system_check(token: str, request: Request) -> Response:
+    """The check page's measurements: stored with the verdict; a pass goes on to consent, a
+    failure gets a page that says why."""
+
+    def handle(db, view: flow.ParticipantView, form: dict[str, str]) -> Response:
+        if not _needs_system_check(view):
+            return _redirect(token)
+        try:
+            report = system_check.parse_report(form)
+        except system_check.SystemCheckError as exc:
+            return Response(str(exc), status_code=422, media_type="text/plain")
+        result = system_check.record(db, view.participant, view.protocol.online, report)
+        if result["passed"]:
+            return _redirect(token)
+        return render("check_failed.html", reasons=result["reasons"], **_common(view, token))
+
+    return await _handle_post(token, request, handle)
+
+
 @router.post("/p/{token}/consent")
 async def post_consent(token: str, request: Request) -> Response:
     return await _post_page_step(token, request, "consent")
@@ -213,82 +268,56 @@ async def post_instructions(token: str, request: Request) -> Response:
 
 
 async def _post_page_step(token: str, request: Request, kind: str) -> Response:
-    refused = _check_post(request)
-    if refused is not None:
-        return refused
-    form = await _form(request)
-    runtime = _runtime(request)
-
-    def handle() -> Response:
-        loaded = _load(runtime, token)
-        if loaded is None:
-            return _not_found()
-        db, view = loaded
+    def handle(db, view: flow.ParticipantView, form: dict[str, str]) -> Response:
+        step = view.step
+        if step is None or step.kind != kind or form.get("step") != step.key:
+            return _redirect(token)  # a stale or repeated form: show the current step
+        if kind == "consent" and form.get("agree") != "yes":
+            return _render_step(view, token, error="Please tick the box to confirm that you agree.")
+        key = form.get("idempotency_key") or flow.new_idempotency_key()
         try:
-            step = view.step
-            if step is None or step.kind != kind or form.get("step") != step.key:
-                return _redirect(token)  # a stale or repeated form: show the current step
-            if kind == "consent" and form.get("agree") != "yes":
-                return _render_step(view, token, error="Please tick the box to confirm that you agree.")
-            key = form.get("idempotency_key") or flow.new_idempotency_key()
-            try:
-                runs.complete_step(db, view.participant, step.key, idempotency_key=key)
-            except (ConflictError, NotFoundError):
-                pass  # already done by a double submit, or not next: the redirect shows the truth
-            return _redirect(token)
-        finally:
-            db.close()
+            runs.complete_step(db, view.participant, step.key, idempotency_key=key)
+        except (ConflictError, NotFoundError):
+            pass  # already done by a double submit, or not next: the redirect shows the truth
+        return _redirect(token)
 
-    return await run_in_threadpool(handle)
+    return await _handle_post(token, request, handle)
 
 
 @router.post("/p/{token}/survey")
 async def post_survey(token: str, request: Request) -> Response:
-    refused = _check_post(request)
-    if refused is not None:
-        return refused
-    form = await _form(request)
-    runtime = _runtime(request)
-
-    def handle() -> Response:
-        loaded = _load(runtime, token)
-        if loaded is None:
-            return _not_found()
-        db, view = loaded
-        try:
-            step = view.step
-            if step is None or step.kind != "survey" or form.get("step") != step.key:
-                return _redirect(token)
-            instrument = get_instrument(step.instrument)
-            values: dict[str, float] = {}
-            errors: list[str] = []
-            missing: list[str] = []
-            for name in instrument.item_names:
-                raw = form.get(name, "").strip()
-                if raw == "":
-                    missing.append(name)
-                    continue
-                try:
-                    value = float(raw)
-                except ValueError:
-                    missing.append(name)
-                    continue
-                values[name] = int(value) if value.is_integer() else value
-            if missing:
-                errors.append(f"{len(missing)} question(s) are not answered yet (highlighted below).")
-                return _render_survey(view, token, values=values, errors=errors, missing=missing, status_code=422)
-            try:
-                runs.submit_survey(db, view.participant, step.key, values,
-                                   idempotency_key=form.get("idempotency_key") or flow.new_idempotency_key())
-            except SurveyAnswerError as exc:
-                return _render_survey(view, token, values=values, errors=[str(exc)], status_code=422)
-            except (ConflictError, NotFoundError):
-                pass
+    def handle(db, view: flow.ParticipantView, form: dict[str, str]) -> Response:
+        step = view.step
+        if step is None or step.kind != "survey" or form.get("step") != step.key:
             return _redirect(token)
-        finally:
-            db.close()
+        instrument = get_instrument(step.instrument)
+        values: dict[str, float] = {}
+        errors: list[str] = []
+        missing: list[str] = []
+        for name in instrument.item_names:
+            raw = form.get(name, "").strip()
+            if raw == "":
+                missing.append(name)
+                continue
+            try:
+                value = float(raw)
+            except ValueError:
+                missing.append(name)
+                continue
+            values[name] = int(value) if value.is_integer() else value
+        if missing:
+            errors.append(f"{len(missing)} question(s) are not answered yet (highlighted below).")
+            return _render_survey(view, token, values=values, errors=errors, missing=missing, status_code=422)
+        try:
+            runs.submit_survey(db, view.participant, step.key, values,
+                               idempotency_key=form.get("idempotency_key") or flow.new_idempotency_key())
+        except SurveyAnswerError as exc:
+            return _render_survey(view, token, values=values, errors=[str(exc)], status_code=422)
+        except (ConflictError, NotFoundError):
+            pass
+        return _redirect(token)
 
-    return await run_in_threadpool(handle)
+    return await _handle_post(token, request, handle)
 
 
 # ---- the scene viewer ----------------------------------------------------------------------------

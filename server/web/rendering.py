@@ -29,6 +29,7 @@ STATIC_FILES = {
     "viewer_resolution.js": "text/javascript; charset=utf-8",
     "instructions.js": "text/javascript; charset=utf-8",
     "survey.js": "text/javascript; charset=utf-8",
+    "check.js": "text/javascript; charset=utf-8",
     "live.js": "text/javascript; charset=utf-8",
 }
 STATIC_PREFIX = "/static/web"

@@ -133,3 +133,108 @@ def test_start_waits_for_the_first_drawn_frame(site, browser):
         assert page.locator("#intro-start").inner_text() == "Start trial"
     finally:
         context.close()
+
+
+ONLINE_PROTOCOL = Path(__file__).with_name("protocol_online.yaml")
+
+
+@pytest.fixture(scope="module")
+def online_people(site):
+    app, server, _ = site
+    return create_study(app, ONLINE_PROTOCOL, 3, server.url)
+
+
+def stored_check(app, token):
+    from server.services.enrolment import participant_by_token
+
+    with app.state.session_factory() as db:
+        return participant_by_token(db, token).system_check
+
+
+def test_a_window_too_small_fails_the_system_check_with_the_reason_stored(site, browser, online_people):
+    app, server, _ = site
+    person = online_people[0]
+    context, page = new_page(browser, viewport=(800, 500))
+    try:
+        page.goto(f"{server.url}/p/{person.token}")
+        assert page.locator("h1").inner_text() == "Checking your computer"
+        until_js(page, "document.getElementById('check-window').classList.contains('done')")
+        page.keyboard.press("KeyW")  # the controller answers
+        page.wait_for_selector("#check-failed")
+        reasons = page.locator("#reasons li").all_inner_texts()
+        assert reasons == ["Your browser window is 800×500 pixels; the study needs at least 900×600."]
+        check = stored_check(app, person.token)
+        assert check["passed"] is False and check["reasons"] == reasons
+        assert check["controller"] == "keyboard" and check["webgl"] is True
+        # The experimenter's participant listing carries it.
+        from server.api.routes.studies import _participant_public
+        from server.services.enrolment import participant_by_token
+
+        with app.state.session_factory() as db:
+            listed = _participant_public(db, participant_by_token(db, person.token))
+        assert listed.system_check["reasons"] == reasons
+        # Reloading checks again instead of showing the consent.
+        page.click("#check-retry")
+        assert page.locator("h1").inner_text() == "Checking your computer"
+    finally:
+        context.close()
+
+
+def test_a_passing_check_leads_to_consent_with_the_duration_and_the_end_shows_the_code(site, browser, online_people):
+    app, server, _ = site
+    person = online_people[1]
+    context, page = new_page(browser)
+    try:
+        page.goto(f"{server.url}/p/{person.token}")
+        until_js(page, "document.getElementById('check-window').classList.contains('done')")
+        page.evaluate("window.__pad.setButton(0, true)")
+        page.wait_for_selector("text=Information and consent")
+        page.evaluate("window.__pad.setButton(0, false)")
+        assert page.locator("#duration").inner_text() == "The study takes about 25 minutes."
+        check = stored_check(app, person.token)
+        assert check["passed"] is True and check["controller"] == "gamepad" and check["frame_rate_fps"] > 0
+        page.check("#agree")
+        page.click("#consent-submit")
+        page.wait_for_selector("#instructions-submit")
+    finally:
+        context.close()
+    from tests.e2e.support import drive_trial
+
+    complete_page_steps(server.url, person.token)  # what is left of consent and instructions
+    drive_trial(server.url, person.token)
+    context, page = new_page(browser)
+    try:
+        page.route("https://panel.example.org/**", lambda route: route.fulfill(body="panel"))
+        page.goto(f"{server.url}/p/{person.token}")
+        assert page.locator("#completion-code").inner_text() == "ONLINE42"
+        assert page.get_attribute("#completion-link", "href") == "https://panel.example.org/complete?code=ONLINE42"
+    finally:
+        context.close()
+
+
+def test_a_computer_too_slow_even_at_the_smallest_resolution_is_told_before_the_trial(site, browser):
+    """The viewer's frame-time reports shrink its resolution; at the smallest one, frames still
+    slower than 10 a second make the intro card say so."""
+    from server.bench.browser import viewer_frame
+
+    app, server, people = site
+    person = people[2]
+    complete_page_steps(server.url, person.token)
+    context, page = new_page(browser)
+    try:
+        page.goto(f"{server.url}/p/{person.token}")
+        until_js(page, "document.getElementById('viewer').contentWindow !== null")
+        wait_until(lambda: any("/viewer/" in f.url for f in page.frames), timeout_s=60, message="the viewer frame")
+        frame = viewer_frame(page)
+        report = ("window.parent.postMessage({source: 'teleop-viewer', type: 'frame-rate', fps: 3, "
+                  "frame_ms: 330}, '*')")
+        frame.evaluate(report)
+        until_js(page, "document.querySelector('.viewer').dataset.scale !== undefined")
+        assert page.evaluate("document.getElementById('slow-warning').hidden")  # not yet at the minimum
+        for _ in range(3):
+            frame.evaluate(report)
+        until_js(page, "!document.getElementById('slow-warning').hidden")
+        assert page.evaluate("document.querySelector('.viewer').dataset.scale") == "0.3"
+        assert "draws the scene slowly (about 3 frames a second)" in page.locator("#slow-warning").inner_text()
+    finally:
+        context.close()

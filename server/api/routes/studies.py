@@ -143,6 +143,7 @@ def _participant_public(db: Session, participant: Participant) -> ParticipantPub
         sequence=participant.sequence, status=participant.status, steps_done=len(state.done),
         steps_total=state.total, next_step=state.next_step.key if state.next_step else None,
         created_at=participant.created_at, last_seen_at=participant.last_seen_at,
+        system_check=participant.system_check,
     )
 
 

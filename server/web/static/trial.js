@@ -52,8 +52,24 @@ window.addEventListener("message", (event) => {
   } else if (message.type === "frame-rate" && Number.isFinite(message.fps)) {
     scene.fps = message.fps;
     resolution.report(message.frame_ms);
+    warnIfSlow(message.frame_ms);
   }
 });
+
+// Before a trial, a computer that draws under 10 frames a second even at the smallest resolution
+// is told so, rather than having its trial interrupted later.
+const SLOW_FRAME_MS = 100;
+const slowWarning = el("slow-warning");
+function warnIfSlow(frameMs) {
+  if (status.state === "running" || !Number.isFinite(frameMs)) return;
+  const slow = resolution.atMinimum && frameMs > SLOW_FRAME_MS;
+  slowWarning.hidden = !slow;
+  if (slow) {
+    slowWarning.textContent =
+      `This computer draws the scene slowly (about ${Math.round(1000 / frameMs)} frames a second). ` +
+      "Close other programs and browser tabs, or tell the experimenter, before you start.";
+  }
+}
 
 function socketUrl(path) {
   const scheme = location.protocol === "https:" ? "wss:" : "ws:";
