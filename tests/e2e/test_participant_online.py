@@ -238,3 +238,53 @@ def test_a_computer_too_slow_even_at_the_smallest_resolution_is_told_before_the_
         assert "draws the scene slowly (about 3 frames a second)" in page.locator("#slow-warning").inner_text()
     finally:
         context.close()
+
+
+def test_keyboard_gamepad_and_keys_in_the_viewer_give_the_same_directions(site, browser):
+    """Right is +1 on axis 0 and forward +1 on axis 1 for the keys, the stick (whose "up" the
+    Gamepad API reports as -1), and keys pressed while the viewer (another origin) has the focus."""
+    import time
+
+    from server.bench.browser import viewer_frame
+
+    app, server, people = site
+    person = people[3]
+    complete_page_steps(server.url, person.token)
+    context, page = new_page(browser)
+    try:
+        page.goto(f"{server.url}/p/{person.token}")
+        session = session_getter(app, person.token)()
+        until_js(page, "!document.getElementById('intro-start').disabled", timeout_s=120)
+
+        def axes_while(hold, release):
+            hold()
+            try:
+                return wait_until(lambda: session.input.sample().axes != (0.0, 0.0) and session.input.sample().axes,
+                                  timeout_s=10, message="input")
+            finally:
+                release()
+                wait_until(lambda: session.input.sample().axes == (0.0, 0.0), timeout_s=10, message="rest")
+
+        def key(code):
+            return (lambda: page.keyboard.down(code)), (lambda: page.keyboard.up(code))
+
+        def stick(x, y):
+            return (lambda: page.evaluate(f"window.__pad.setAxes({x}, {y})")), \
+                   (lambda: page.evaluate("window.__pad.setAxes(0, 0)"))
+
+        assert axes_while(*key("KeyD")) == (1.0, 0.0)
+        assert axes_while(*key("KeyW")) == (0.0, 1.0)
+        assert axes_while(*stick(1, 0)) == (1.0, 0.0)
+        assert axes_while(*stick(0, -1)) == (0.0, 1.0)
+        page.evaluate("document.getElementById('viewer').focus()")  # the viewer takes the focus
+        time.sleep(0.3)
+        assert page.evaluate("document.activeElement.id") == "viewer"
+        frame = viewer_frame(page)
+        assert frame.evaluate("document.hasFocus()")
+        # A listener of viser's kind (its keyboard camera) inside the viewer: the keys never reach it.
+        frame.evaluate("window.__viserKeys = 0; document.addEventListener('keydown', () => window.__viserKeys++)")
+        assert axes_while(*key("KeyD")) == (1.0, 0.0)
+        assert axes_while(*key("KeyW")) == (0.0, 1.0)
+        assert frame.evaluate("window.__viserKeys") == 0
+    finally:
+        context.close()

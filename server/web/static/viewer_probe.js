@@ -65,10 +65,18 @@
   };
   requestAnimationFrame(tick);
 
+  // The keys are the participant's controls, not viser's keyboard camera (W A S D would move the
+  // view): they go to the page and no further here.
   for (const kind of ["keydown", "keyup"]) {
-    window.addEventListener(kind, (event) => {
-      post({ type: "key", kind, code: event.code, repeat: event.repeat });
-    });
+    window.addEventListener(
+      kind,
+      (event) => {
+        post({ type: "key", kind, code: event.code, repeat: event.repeat });
+        event.stopImmediatePropagation();
+        event.preventDefault();
+      },
+      { capture: true },
+    );
   }
   window.addEventListener("blur", () => post({ type: "blur" }));
 })();
