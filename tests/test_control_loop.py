@@ -172,6 +172,15 @@ def test_mode_button_switches_once_per_press(loop):
     assert loop.ticks()["mode"][-1] == 2
 
 
+def test_the_mode_button_does_nothing_before_the_trial_starts(loop):
+    loop.tick(Command(mode=True))
+    loop.tick(Command())
+    assert loop.mode == 0 and loop.status.mode == 0
+    loop.start_trial()
+    loop.tick(Command(mode=True))
+    assert loop.mode == 1
+
+
 def test_modes_wrap_around(loop):
     loop.start_trial()
     for _ in range(loop.n_modes):

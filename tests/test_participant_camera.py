@@ -52,8 +52,9 @@ def displacement_on_screen(task: str, robot: str, axes: tuple[float, float]) -> 
 def test_the_default_camera_stands_behind_the_base_looking_along_x():
     position, look_at = behind_base_camera(Scene(task_names()[0], robot_names()[0]).model)
     _, _, forward = camera_frame(position, look_at)
-    assert position[0] < 0 and position[2] > 0.5
-    assert forward[0] > 0.7 and abs(forward[1]) < 1e-9
+    assert position[0] < 0 and position[2] > 0.5  # behind the base (at the origin) and above it
+    heading = forward[:2] / np.linalg.norm(forward[:2])
+    assert heading[0] == pytest.approx(1.0) and forward[2] < 0  # along +x, looking down
 
 
 @pytest.mark.parametrize("robot", robot_names())

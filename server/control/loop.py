@@ -367,11 +367,12 @@ class ControlLoop:
         # end through start_trial/end_trial (the live session's, pressed by the web's input pump).
         if command.reset and not prev.reset:
             self.reset_episode(voluntary=True)
-        if command.mode and not prev.mode and self.n_modes > 1:
+        # The mode button works only during a trial: before Start the arm cannot move, so a mode
+        # chosen then would be one the participant never saw act.
+        if command.mode and not prev.mode and self.n_modes > 1 and status.trial_active:
             self.mode = (self.mode + 1) % self.n_modes
             status.mode = self.mode
-            if status.trial_active:
-                self.events.append(Event(status.trial_time_s, "mode_switch", str(self.mode)))
+            self.events.append(Event(status.trial_time_s, "mode_switch", str(self.mode)))
 
         active = status.trial_active
         q = self.q_target

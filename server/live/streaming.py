@@ -254,11 +254,11 @@ class SceneStreamer:
 
 
 #: Where the live view looks: the middle of the robot's workspace on the table, in [m].
-WORKSPACE_CENTRE = np.array([0.35, 0.0, 0.05])
+WORKSPACE_CENTRE = np.array([0.45, 0.0, 0.0])
 #: The live view's camera relative to the robot's base, in [m]: behind it (-x) and above, on the
 #: base's x-z plane, so that it looks along +x. The controls are drawn for this view: stick right
 #: moves the gripper to the robot's right (-y), which is screen-right; forward moves it away (+x).
-CAMERA_FROM_BASE = np.array([-0.85, 0.0, 0.95])
+CAMERA_FROM_BASE = np.array([-0.45, 0.0, 1.75])
 
 
 def behind_base_camera(model: mujoco.MjModel) -> tuple[np.ndarray, np.ndarray]:

@@ -294,7 +294,7 @@ class Condition(MapChoice):
         return self
 
 
-def _letters() -> list[str]:
+def label_letters() -> list[str]:
     """A, B, ..., Z, AA, AB, ...: enough neutral letters for any protocol."""
     single = list(string.ascii_uppercase)
     return single + [a + b for a in single for b in single]
@@ -588,7 +588,7 @@ class Protocol(StrictModel):
         # Letters run on across a cohort's blocks (A, B, C in the first block, D, E in the next), so
         # two different maps never share a label in one participant's session.
         for design in self.designs():
-            letters = iter(_letters())
+            letters = iter(label_letters())
             for block in design.blocks:
                 for condition in block.conditions:
                     letter = next(letters)

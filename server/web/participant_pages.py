@@ -24,6 +24,7 @@ import contextlib
 import json
 import logging
 import math
+import re
 from typing import Any
 
 from fastapi import APIRouter, Request, WebSocket
@@ -171,7 +172,7 @@ def _render_trial(view: flow.ParticipantView, token: str, *, viewer: str) -> Res
         viewer_origin=viewer,
         heading=view.trial_heading(),
         task_description=task.description,
-        block_instructions=block.instructions if block is not None and view.first_of_block() else "",
+        block_instructions=_block_instructions(view, task.description),
         time_limit=f"{minutes}:{seconds:02d}",
         subtasks=list(task.subtask_names),
         multi_mode=bool(step.n_modes and step.n_modes > 1),
@@ -182,6 +183,21 @@ def _render_trial(view: flow.ParticipantView, token: str, *, viewer: str) -> Res
     )
 
 
+def _words(text: str) -> set[str]:
+    return set(re.findall(r"[a-z0-9]+", text.lower()))
+
+
+def _block_instructions(view: flow.ParticipantView, task_description: str) -> str:
+    """The block's instructions on its first trial, unless they only repeat the task line (every
+    word of them is in it)."""
+    block = view.block()
+    if block is None or not view.first_of_block() or not block.instructions:
+        return ""
+    if _words(block.instructions) <= _words(task_description):
+        return ""
+    return block.instructions
+
+
 def _render_survey(view: flow.ParticipantView, token: str, *, values=None, errors=(), missing=(), status_code=200):
     step = view.step
     instrument = get_instrument(step.instrument)
@@ -190,7 +206,7 @@ def _render_survey(view: flow.ParticipantView, token: str, *, values=None, error
         status_code=status_code,
         instrument=instrument,
         kind=instrument.page,
-        label=step.label or "",
+        label=view.shown_label(step.label) or "",
         step_key=step.key,
         idempotency_key=flow.new_idempotency_key(),
         values=dict(values or {}),

@@ -114,6 +114,12 @@ def press(page, button: int, hold_s: float = 0.25) -> None:
     time.sleep(0.1)
 
 
+def finish_early(page) -> None:
+    """Start twice during a trial: "Finish early" asks for a second press."""
+    press(page, BUTTON_START)
+    press(page, BUTTON_START)
+
+
 def test_consent_and_the_illustrated_controls_page(site, page, shots):
     app, server, people = site
     page.goto(link_of(server, people[0]))
@@ -190,7 +196,7 @@ def test_a_trial_driven_by_the_gamepad(site, page, shots):
     assert session.snapshot().state == "running"
 
     page.screenshot(path=str(shots / "04_trial_running.png"))
-    press(page, BUTTON_START)  # finish early
+    finish_early(page)
     until_js(page, "!document.getElementById('end-continue').disabled", timeout_s=20)
     assert page.locator("#end-title").inner_text() == "Trial finished"
     page.screenshot(path=str(shots / "05_trial_end.png"))
@@ -280,7 +286,7 @@ def test_reloading_resumes_at_the_first_unfinished_step(site, page, shots):
     page.click("#intro-start")
     wait_until(lambda: session.snapshot().state == "running", message="attempt 2 to start")
     time.sleep(0.4)  # let the click's 150 ms button pulse end, so the next press is a new edge
-    press(page, BUTTON_START)
+    finish_early(page)
     until_js(page, "!document.getElementById('end-continue').disabled", timeout_s=20)
     assert attempts() == [(1, "interrupted"), (2, "completed")]
     drive_trial(server.url, person.token)

@@ -29,7 +29,8 @@ MIN_VIEWER_FPS = 10.0
 
 @pytest.fixture(scope="module")
 def site(tmp_path_factory):
-    app = build_app(make_settings(tmp_path_factory.mktemp("online")))
+    # Sixteen slots: a participant's session keeps its slot for a while after their page closed.
+    app = build_app(make_settings(tmp_path_factory.mktemp("online"), max_live_sessions=16))
     with ServerThread(app, free_port()) as server:
         yield app, server, create_study(app, PROTOCOL, 8, server.url)
 
@@ -286,5 +287,161 @@ def test_keyboard_gamepad_and_keys_in_the_viewer_give_the_same_directions(site, 
         assert axes_while(*key("KeyD")) == (1.0, 0.0)
         assert axes_while(*key("KeyW")) == (0.0, 1.0)
         assert frame.evaluate("window.__viserKeys") == 0
+    finally:
+        context.close()
+
+
+def open_trial_page(site, browser, index, viewport=(1280, 800)):
+    """A new page on participant ``index``'s first trial, once Start is enabled: (context, page, session)."""
+    app, server, people = site
+    person = people[index]
+    complete_page_steps(server.url, person.token)
+    context, page = new_page(browser, viewport)
+    page.goto(f"{server.url}/p/{person.token}")
+    session = session_getter(app, person.token)()
+    until_js(page, "!document.getElementById('intro-start').disabled", timeout_s=120)
+    return context, page, session
+
+
+def clipped_elements(page) -> list[str]:
+    """The HUD's and intro card's elements whose box leaves the window or whose text overflows its box."""
+    return page.evaluate("""() => {
+      const out = [];
+      for (const e of document.querySelectorAll('.hud *, #intro-card *')) {
+        if (!e.offsetParent) continue;
+        const r = e.getBoundingClientRect();
+        if (r.bottom > innerHeight + 0.5 || r.right > innerWidth + 0.5 || e.scrollWidth > e.clientWidth + 1)
+          out.push(e.id || e.className || e.tagName);
+      }
+      return out;
+    }""")
+
+
+def test_the_trial_page_fits_a_900x600_window(site, browser, tmp_path):
+    context, page, _ = open_trial_page(site, browser, 4, viewport=(900, 600))
+    try:
+        page.screenshot(path=str(tmp_path / "trial_900x600.png"))
+        assert clipped_elements(page) == []
+        assert "Simulated gamepad (STANDARD GAMEPAD)" in page.locator("#input-status").inner_text()
+        assert page.locator(".hud-help").is_visible()
+    finally:
+        context.close()
+
+
+def first_condition(app, token) -> str:
+    from server.services.enrolment import participant_by_token, plan_of
+
+    with app.state.session_factory() as db:
+        plan = plan_of(participant_by_token(db, token))
+    return next(s.condition for s in plan.steps if s.kind == "trial" and s.phase != "practice")
+
+
+def test_the_nasa_tlx_sliders_answer_on_a_click_show_21_marks_and_survive_a_reload(site, browser):
+    from tests.e2e.support import drive_trial
+
+    app, server, people = site
+    person = people[5]
+    complete_page_steps(server.url, person.token)
+    drive_trial(server.url, person.token)  # the practice
+    drive_trial(server.url, person.token)  # the first interface; its NASA-TLX follows
+    context, page = new_page(browser)
+    try:
+        page.goto(f"{server.url}/p/{person.token}")
+        assert page.locator("h1").inner_text() == "Workload (NASA-TLX)"
+        assert page.locator("#tlx-ticks option").count() == 21
+        first = page.locator(".slider-item").first
+        name = first.get_attribute("data-item")
+        assert first.locator('input[type="range"]').input_value() == "50"
+        first.locator('input[type="range"]').click()  # at its middle: 50, where it already stands
+        assert first.locator('input[type="hidden"]').input_value() == "50"
+        second = page.locator(".slider-item").nth(1)
+        second.locator('input[type="range"]').fill("75")
+        page.locator('.pair-item input[value="1"]').first.check()
+        page.reload()
+        assert page.locator(f'input[type="hidden"][name="{name}"]').input_value() == "50"
+        assert second.locator('input[type="hidden"]').input_value() == "75"
+        assert page.locator('.pair-item input[value="1"]').first.is_checked()
+        page.click("#survey-submit")  # the rest are unanswered: each says so
+        third = page.locator(".slider-item").nth(2)
+        assert third.locator(".missing-note").is_visible()
+        assert not first.locator(".missing-note").is_visible()
+    finally:
+        context.close()
+
+
+def test_the_first_interface_is_a_and_the_trial_page_guards_its_buttons(site, browser):
+    """Whatever the counterbalanced order, the first interface is "Interface A"; before Start the
+    mode button does nothing; the HUD shows the gripper and explains the mode; the block's
+    instruction that only repeats the task is not shown; "Finish early" asks for a second press."""
+    import time
+
+    import httpx
+
+    from tests.e2e.support import drive_trial
+
+    app, server, people = site
+    six, seven = people[6], people[7]
+    assert first_condition(app, six.token) != first_condition(app, seven.token)
+    for person in (six, seven):
+        complete_page_steps(server.url, person.token)
+        drive_trial(server.url, person.token)  # the practice
+    page_text = httpx.get(f"{server.url}/p/{seven.token}", timeout=30).text
+    assert "Interface A · trial 1 of 1" in page_text
+
+    context, page = new_page(browser)
+    try:
+        page.goto(f"{server.url}/p/{six.token}")
+        session = session_getter(app, six.token)()
+        until_js(page, "!document.getElementById('intro-start').disabled", timeout_s=120)
+        assert page.locator("#hud-heading").inner_text() == "Interface A · trial 1 of 1"
+        assert page.locator("#intro-card .prose").count() == 0  # the block's line repeats the task
+        def tap(code):  # held long enough for the page's 40 ms poll to see it
+            page.keyboard.down(code)
+            time.sleep(0.25)
+            page.keyboard.up(code)
+
+        tap("KeyM")
+        time.sleep(0.5)
+        assert session.snapshot().mode == 0
+        assert page.locator("#gripper-state").inner_text() == "open"
+        page.keyboard.press("Space")
+        until_js(page, "document.getElementById('gripper-state').textContent === 'closed'")
+        page.keyboard.press("Space")
+        page.click("#intro-start")
+        wait_until(lambda: session.snapshot().state == "running", timeout_s=30, message="the trial")
+        tap("KeyM")
+        wait_until(lambda: session.snapshot().mode == 1, message="the mode to switch")
+        until_js(page, "document.getElementById('mode-help').textContent.includes('raises and lowers')")
+        page.click("#start-button")  # "Finish early": the first press only asks
+        until_js(page, "document.getElementById('start-button').textContent === 'Press again to finish'")
+        time.sleep(0.5)
+        assert session.snapshot().state == "running"
+        page.click("#start-button")
+        wait_until(lambda: session.snapshot().state != "running", timeout_s=20, message="the trial to end")
+        assert session.snapshot().last_end.reason == "participant"
+    finally:
+        context.close()
+
+
+def test_the_final_page_says_done_instead_of_repeating_the_last_step(site, browser):
+    from tests.e2e.support import answer_survey, drive_trial
+
+    app, server, people = site
+    person = people[7]  # past the practice (see the test above)
+    drive_trial(server.url, person.token)
+    for _ in range(3):
+        answer_survey(server.url, person.token)
+    drive_trial(server.url, person.token)
+    for _ in range(2):
+        answer_survey(server.url, person.token)
+    context, page = new_page(browser)
+    try:
+        page.goto(f"{server.url}/p/{person.token}")
+        assert page.locator("#progress-text").inner_text() == "Step 11 of 11"
+        answer_survey(server.url, person.token)
+        page.route("https://panel.example.org/**", lambda route: route.fulfill(body="panel"))
+        page.goto(f"{server.url}/p/{person.token}")
+        assert page.locator("h1").inner_text() == "Thank you!"
+        assert page.locator("#progress-text").inner_text() == "All 11 steps done"
     finally:
         context.close()

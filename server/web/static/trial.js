@@ -13,6 +13,19 @@ const timeLeft = el("time-left");
 const modeBox = el("hud-mode");
 const modeLabel = el("mode-label");
 const modeCount = el("mode-count");
+const modeHelp = el("mode-help");
+const gripperState = el("gripper-state");
+
+// What each mode's stick does, in words (the labels name the directions: x forward, y sideways,
+// z up; yaw turns the gripper, roll and pitch tilt it).
+const MODE_HELP = {
+  "x-y": "stick moves the gripper over the table",
+  translation: "stick moves the gripper over the table",
+  "z-yaw": "forward/back raises and lowers the gripper; left/right turns it",
+  "rotation-translation": "forward/back raises and lowers the gripper; left/right turns it",
+  "roll-pitch": "stick tilts the gripper",
+  rotation: "stick tilts the gripper",
+};
 const subtaskList = el("subtasks");
 const inputStatus = el("input-status");
 const startButton = el("start-button");
@@ -117,7 +130,7 @@ function send(now) {
   const message = {
     axes: [round(state.axes[0]), round(state.axes[1])],
     trigger: round(state.trigger),
-    buttons: startAllowed() ? state.buttons : { ...state.buttons, start: false },
+    buttons: { ...state.buttons, start: gateStart(state.buttons.start, now) },
   };
   const text = JSON.stringify(message);
   const buttons = JSON.stringify(message.buttons);
@@ -135,9 +148,28 @@ function send(now) {
   updateInputStatus(state);
 }
 
-/** The start button counts while a trial runs (to finish it) and, before, once the scene is drawn. */
-function startAllowed() {
-  return status.state === "running" || scene.drawn;
+// The start button: before a trial it counts once the scene is drawn; during one it finishes the
+// trial only when pressed twice within CONFIRM_MS (the first press asks "Press again to finish").
+const CONFIRM_MS = 3000;
+let startHeld = false;
+let confirmUntil = 0;
+let finishing = false;
+function gateStart(pressed, now) {
+  const rising = pressed && !startHeld;
+  startHeld = pressed;
+  if (status.state !== "running") {
+    finishing = false;
+    return pressed && scene.drawn;
+  }
+  if (rising && now < confirmUntil) {
+    finishing = true;
+    confirmUntil = 0;
+  } else if (rising) {
+    confirmUntil = now + CONFIRM_MS;
+    render(status);
+  }
+  if (!pressed) finishing = false;
+  return finishing;
 }
 
 function round(v) {
@@ -168,6 +200,8 @@ function updateInputStatus(state) {
     ok = false;
   }
   if (inputStatus.textContent !== text) inputStatus.textContent = text;
+  const gripper = state.trigger >= 0.5 ? "closed" : "open";
+  if (gripperState.textContent !== gripper) gripperState.textContent = gripper;
   inputStatus.className = ok ? "input-status ok" : "input-status";
 }
 
@@ -182,6 +216,7 @@ function render(next) {
   if (next.n_modes > 1) {
     modeBox.hidden = false;
     modeLabel.textContent = next.mode_label || `mode ${next.mode + 1}`;
+    modeHelp.textContent = MODE_HELP[next.mode_label] || "";
     modeCount.textContent = `(${next.mode + 1} of ${next.n_modes})`;
   }
   for (const item of next.subtasks || []) {
@@ -192,7 +227,9 @@ function render(next) {
   // A trial starts only once the viewer has drawn the scene: nobody starts behind a blank view.
   const ready = next.state === "ready" && next.connected && scene.drawn;
   startButton.disabled = !(ready || next.state === "running");
-  startButton.textContent = next.state === "running" ? "Finish early" : "Start trial";
+  const confirming = next.state === "running" && performance.now() < confirmUntil;
+  startButton.textContent = next.state !== "running" ? "Start trial" : confirming ? "Press again to finish" : "Finish early";
+  startButton.classList.toggle("confirming", confirming);
   introStart.disabled = !ready;
   introStart.textContent = scene.drawn ? "Start trial" : "Loading the scene…";
   root.dataset.state = next.state;
