@@ -240,7 +240,7 @@ LIKERT = Instrument(
         Item("reliability", "How reliable did you find the behavior of the robot while using it?",
              "Not at all", "Very", "Reliability"),
         Item("mapping", "The joystick mapping made controlling the robot easier.", *_AGREE, "Mapping"),
-        Item("precision", "How precise were the commands with the teleoperation mapping?",
+        Item("precision", "How precise were your commands with this interface (the way the controls move the robot)?",
              "Not at all", "Very", "Precision"),
         Item("naturalness", "How natural did you find controlling the robot?", "Not at all", "Very",
              "Naturalness"),
