@@ -208,7 +208,8 @@ COMPETENCE = Instrument(
     section="Perceived competence",
     composites=(Composite("score", "mean", "Perceived Competence"),),
     items=(
-        Item("user_confidence", "I feel confident in my ability to use this interface (the way the controls move the robot).",
+        Item("user_confidence",
+             "I feel confident in my ability to use this interface (the way the controls move the robot).",
              "Not at all true", "Very true", "User Confidence"),
         Item("task_completion", "I am capable of controlling the robot to complete the task.",
              "Not at all true", "Very true", "Task Completion"),
