@@ -24,7 +24,7 @@ from server.protocols import build_plan, from_snapshot
 from server.services import enrolment, runs, studies
 from server.services.errors import ConflictError, EnrolmentClosedError, StepOrderError
 from server.services.runs import EventRecord
-from server.storage import make_engine, make_session_factory, normalize_url, upgrade
+from server.storage import head_revision, make_engine, make_session_factory, normalize_url, upgrade
 from server.storage.tables import (
     AuditEntry,
     Base,
@@ -51,7 +51,7 @@ def test_migrations_match_the_models(engine):
 
 
 def test_upgrade_is_idempotent(migrated_url):
-    assert upgrade(migrated_url) == "0004"
+    assert upgrade(migrated_url) == head_revision() == "0005"
 
 
 def test_sqlite_pragmas(sqlite_url):

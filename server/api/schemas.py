@@ -150,6 +150,11 @@ class ParticipantPublic(Public):
     last_seen_at: dt.datetime | None
     #: An experimenter's test run (``T001``, ...), not a participant of the study's data.
     test_run: bool = False
+    system_check: dict[str, Any] | None = Field(
+        default=None,
+        description="The latest system check before consent (protocols with an online: block): passed, "
+                    "reasons (why not), webgl, frame_rate_fps [1/s], window_width_px, window_height_px [px], "
+                    "controller, at; null before any.")
 
 
 class LinkPublic(Public):

@@ -208,7 +208,8 @@ COMPETENCE = Instrument(
     section="Perceived competence",
     composites=(Composite("score", "mean", "Perceived Competence"),),
     items=(
-        Item("user_confidence", "I feel confident in my ability to use the teleoperation mapping function.",
+        Item("user_confidence",
+             "I feel confident in my ability to use this interface (the way the controls move the robot).",
              "Not at all true", "Very true", "User Confidence"),
         Item("task_completion", "I am capable of controlling the robot to complete the task.",
              "Not at all true", "Very true", "Task Completion"),
@@ -240,7 +241,7 @@ LIKERT = Instrument(
         Item("reliability", "How reliable did you find the behavior of the robot while using it?",
              "Not at all", "Very", "Reliability"),
         Item("mapping", "The joystick mapping made controlling the robot easier.", *_AGREE, "Mapping"),
-        Item("precision", "How precise were the commands with the teleoperation mapping?",
+        Item("precision", "How precise were your commands with this interface (the way the controls move the robot)?",
              "Not at all", "Very", "Precision"),
         Item("naturalness", "How natural did you find controlling the robot?", "Not at all", "Very",
              "Naturalness"),

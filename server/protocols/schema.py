@@ -314,7 +314,7 @@ class Condition(MapChoice):
         return self
 
 
-def _letters() -> list[str]:
+def label_letters() -> list[str]:
     """A, B, ..., Z, AA, AB, ...: enough neutral letters for any protocol."""
     single = list(string.ascii_uppercase)
     return single + [a + b for a in single for b in single]
@@ -493,6 +493,34 @@ class Cohort(StrictModel):
     )
 
 
+class OnlineRequirements(StrictModel):
+    """What an online study asks of a participant's computer, checked in the browser before the
+    consent page (a failed check is stored and shown to the experimenter), and what the panel
+    needs to hear back."""
+
+    estimated_duration_min: int | None = Field(
+        default=None, ge=1, le=600,
+        description="How long the whole study takes, in [min]; shown on the consent page.")
+    completion_code: Annotated[str, StringConstraints(pattern=r"^[A-Za-z0-9_-]{1,64}$")] | None = Field(
+        default=None,
+        description="Code shown on the final page for the participant to enter on the panel (letters, "
+                    "digits, '-' and '_', at most 64).")
+    require_webgl: bool = Field(
+        default=True, description="Whether the browser must offer WebGL (the scene viewer needs it).")
+    min_frame_rate_fps: float = Field(
+        default=10.0, ge=0, le=240, allow_inf_nan=False,
+        description="Frames per second, in [1/s], that the browser must draw a test scene at; 0 skips it.")
+    min_window_width_px: int = Field(
+        default=900, ge=0, le=10_000,
+        description="Smallest browser window width, in CSS pixels [px].")
+    min_window_height_px: int = Field(
+        default=600, ge=0, le=10_000,
+        description="Smallest browser window height, in CSS pixels [px].")
+    require_controller: bool = Field(
+        default=True,
+        description="Whether the participant must show a working controller (press a gamepad button or a key).")
+
+
 class Protocol(StrictModel):
     """A whole study: one protocol file of ``teleop-study``."""
 
@@ -523,6 +551,10 @@ class Protocol(StrictModel):
     )
     completion_url: Annotated[str, StringConstraints(pattern=r"^https?://\S+$", max_length=2000)] | None = Field(
         default=None, description="Where participants go at the end (an online panel's completion link, http(s))."
+    )
+    online: OnlineRequirements | None = Field(
+        default=None,
+        description="The system check before consent, the estimated duration and the completion code; none runs no check.",
     )
     allow_reset: bool = Field(default=True, description="Whether the reset button works, unless a block says otherwise.")
     label_format: Annotated[str, StringConstraints(pattern=r".*\{letter\}.*", max_length=40)] = Field(
@@ -579,7 +611,7 @@ class Protocol(StrictModel):
         # Letters run on across a cohort's blocks (A, B, C in the first block, D, E in the next), so
         # two different maps never share a label in one participant's session.
         for design in self.designs():
-            letters = iter(_letters())
+            letters = iter(label_letters())
             for block in design.blocks:
                 for condition in block.conditions:
                     letter = next(letters)

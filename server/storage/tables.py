@@ -175,6 +175,9 @@ class Participant(Base):
     # An experimenter's test run of the protocol: it takes no allocation slot and no participant
     # code, and exports leave it out unless asked to include it.
     test_run: Mapped[bool] = mapped_column(Boolean, default=False, server_default=text("false"))
+    # The latest system check before consent (protocols with an ``online:`` block): what the browser
+    # measured, whether it passed and why not; None before any.
+    system_check: Mapped[dict[str, Any] | None] = mapped_column(JSON)
     created_at: Mapped[dt.datetime] = mapped_column(Timestamp, default=utcnow)
     started_at: Mapped[dt.datetime | None] = mapped_column(Timestamp)
     completed_at: Mapped[dt.datetime | None] = mapped_column(Timestamp)

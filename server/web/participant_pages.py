@@ -25,6 +25,7 @@ import json
 import logging
 import math
 from collections.abc import Callable
+import re
 from typing import Any
 
 from fastapi import APIRouter, Request, WebSocket
@@ -38,13 +39,14 @@ from server.live.proxy import relay_viewer
 from server.live.snapshot import SessionSnapshot
 from server.protocols import SurveyAnswerError, get_instrument
 from server.services import participation as flow  # the participant-flow use cases
-from server.services import runs
+from server.services import runs, system_check
 from server.services.errors import ConflictError, NotFoundError
 from server.sim.tasks import get_task
 from server.storage.tables import Participant
 from server.web.input_pump import pump_input
 from server.web.rendering import origin_allowed, read_form, render, static_response, viewer_response
 from server.web.runtime import ParticipantBinding, WebRuntime
+from server.web.viewer_origin import page_origin, viewer_framers, viewer_origin
 
 log = logging.getLogger(__name__)
 
@@ -55,6 +57,9 @@ HUD_FIELDS = ("state", "label", "connected", "time_left_s", "time_limit_s", "mod
               "mode_label", "subtasks", "allow_reset", "key")
 #: The fields of how the last attempt ended that the HUD may see.
 HUD_END_FIELDS = ("key", "reason", "interrupted", "interruption", "success", "saved", "error")
+
+#: viser's client options (URL parameters).
+VIEWER_QUERY = "hideViserLogo"
 
 router = APIRouter(include_in_schema=False)
 
@@ -119,28 +124,44 @@ def participant_page(token: str, request: Request) -> Response:
             return render("message.html", title=view.protocol.title, heading="Thank you",
                           message="Your participation has ended. You can close this page.")
         runs.touch(db, view.participant)
-        return _render_step(view, token)
+        if _needs_system_check(view):
+            return render("check.html", online=view.protocol.online, **_common(view, token))
+        return _render_step(view, token, viewer=viewer_origin(runtime.settings, page_origin(request)))
     finally:
         db.close()
 
 
-def _render_step(view: flow.ParticipantView, token: str, **extra) -> Response:
+def _needs_system_check(view: flow.ParticipantView) -> bool:
+    """A protocol with an ``online:`` block checks the computer before consent, until it passes."""
+    step = view.step
+    return (view.protocol.online is not None and step is not None and step.kind == "consent"
+            and not system_check.passed(view.participant))
+
+
+def _render_step(view: flow.ParticipantView, token: str, *, viewer: str | None = None, **extra) -> Response:
+    """The page of the participant's current step; ``viewer`` is the origin a trial page loads its
+    scene viewer from (this server's own when None)."""
     step = view.step
     common = _common(view, token)
     if step is None:
-        return render("done.html", completion_url=view.protocol.completion_url, **common)
+        online = view.protocol.online
+        return render("done.html", completion_url=view.protocol.completion_url,
+                      completion_code=online.completion_code if online else None, **common)
     if step.kind == "consent":
+        online = view.protocol.online
         return render("consent.html", consent=view.protocol.consent,
+                      duration_min=online.estimated_duration_min if online else None,
                       idempotency_key=flow.new_idempotency_key(), error=extra.get("error"), **common)
     if step.kind == "instructions":
         return render("instructions.html", instructions=view.protocol.instructions,
                       idempotency_key=flow.new_idempotency_key(), **common)
     if step.kind == "survey":
         return _render_survey(view, token, **extra)
-    return _render_trial(view, token)
+    return _render_trial(view, token, viewer=viewer or "")
 
 
-def _render_trial(view: flow.ParticipantView, token: str) -> Response:
+def _render_trial(view: flow.ParticipantView, token: str, *, viewer: str) -> Response:
+    """The trial page; its scene viewer comes from the origin ``viewer``."""
     step = view.step
     task = get_task(step.task)
     block = view.block()
@@ -148,17 +169,34 @@ def _render_trial(view: flow.ParticipantView, token: str) -> Response:
     minutes, seconds = divmod(int(math.ceil(limit)), 60)
     return render(
         "trial.html",
+        frame_origin=viewer,
+        viewer_origin=viewer,
         heading=view.trial_heading(),
         task_description=task.description,
-        block_instructions=block.instructions if block is not None and view.first_of_block() else "",
+        block_instructions=_block_instructions(view, task.description),
         time_limit=f"{minutes}:{seconds:02d}",
         subtasks=list(task.subtask_names),
         multi_mode=bool(step.n_modes and step.n_modes > 1),
         allow_reset=bool(step.allow_reset) if step.allow_reset is not None else True,
         input_url=f"{_base(token)}/input",
-        viewer_url=f"{_base(token)}/viewer/?hideViserLogo",
+        viewer_url=f"{viewer}{_base(token)}/viewer/?{VIEWER_QUERY}",
         **_common(view, token),
     )
+
+
+def _words(text: str) -> set[str]:
+    return set(re.findall(r"[a-z0-9]+", text.lower()))
+
+
+def _block_instructions(view: flow.ParticipantView, task_description: str) -> str:
+    """The block's instructions on its first trial, unless they only repeat the task line (every
+    word of them is in it)."""
+    block = view.block()
+    if block is None or not view.first_of_block() or not block.instructions:
+        return ""
+    if _words(block.instructions) <= _words(task_description):
+        return ""
+    return block.instructions
 
 
 def _render_survey(view: flow.ParticipantView, token: str, *, values=None, errors=(), missing=(), status_code=200):
@@ -169,7 +207,7 @@ def _render_survey(view: flow.ParticipantView, token: str, *, values=None, error
         status_code=status_code,
         instrument=instrument,
         kind=instrument.page,
-        label=step.label or "",
+        label=view.shown_label(step.label) or "",
         step_key=step.key,
         idempotency_key=flow.new_idempotency_key(),
         values=dict(values or {}),
@@ -194,6 +232,48 @@ def _check_post(request: Request) -> Response | None:
     return None
 
 
+async def _handle_post(token: str, request: Request, handle) -> Response:
+    """A participant form post: the origin check, the form, then ``handle(db, view, form)`` in a
+    worker thread with the participant's view (an unknown token gets the 404 page)."""
+    refused = _check_post(request)
+    if refused is not None:
+        return refused
+    form = await _form(request)
+    runtime = _runtime(request)
+
+    def run() -> Response:
+        loaded = _load(runtime, token)
+        if loaded is None:
+            return _not_found()
+        db, view = loaded
+        try:
+            return handle(db, view, form)
+        finally:
+            db.close()
+
+    return await run_in_threadpool(run)
+
+
+@router.post("/p/{token}/check")
+async def post_system_check(token: str, request: Request) -> Response:
+    """The check page's measurements: stored with the verdict; a pass goes on to consent, a
+    failure gets a page that says why."""
+
+    def handle(db, view: flow.ParticipantView, form: dict[str, str]) -> Response:
+        if not _needs_system_check(view):
+            return _redirect(token)
+        try:
+            report = system_check.parse_report(form)
+        except system_check.SystemCheckError as exc:
+            return Response(str(exc), status_code=422, media_type="text/plain")
+        result = system_check.record(db, view.participant, view.protocol.online, report)
+        if result["passed"]:
+            return _redirect(token)
+        return render("check_failed.html", reasons=result["reasons"], **_common(view, token))
+
+    return await _handle_post(token, request, handle)
+
+
 @router.post("/p/{token}/consent")
 async def post_consent(token: str, request: Request) -> Response:
     return await _post_page_step(token, request, "consent")
@@ -211,26 +291,13 @@ async def _post_page_step(token: str, request: Request, kind: str) -> Response:
 async def _post_step(token: str, request: Request, kind: str, act: Callable[..., Response]) -> Response:
     """A participant's form post for the current step of ``kind``: refused when cross-origin, a
     redirect to the current step when stale or repeated, else ``act(db, view, step, form)``."""
-    refused = _check_post(request)
-    if refused is not None:
-        return refused
-    form = await _form(request)
-    runtime = _runtime(request)
+    def handle(db, view: flow.ParticipantView, form: dict[str, str]) -> Response:
+        step = view.step
+        if step is None or step.kind != kind or form.get("step") != step.key:
+            return _redirect(token)  # a stale or repeated form: show the current step
+        return act(db, view, step, form, token)
 
-    def handle() -> Response:
-        loaded = _load(runtime, token)
-        if loaded is None:
-            return _not_found()
-        db, view = loaded
-        try:
-            step = view.step
-            if step is None or step.kind != kind or form.get("step") != step.key:
-                return _redirect(token)  # a stale or repeated form: show the current step
-            return act(db, view, step, form, token)
-        finally:
-            db.close()
-
-    return await run_in_threadpool(handle)
+    return await _handle_post(token, request, handle)
 
 
 def _complete_page_step(db, view, step, form: dict[str, str], token: str) -> Response:
@@ -293,7 +360,7 @@ def viewer_page(token: str, request: Request) -> Response:
     if loaded is None:
         return _not_found()
     loaded[0].close()
-    return viewer_response(request)
+    return viewer_response(request, viewer_framers(runtime.settings, page_origin(request)))
 
 
 async def _participant_for_socket(websocket: WebSocket, token: str) -> Participant | None:

@@ -27,7 +27,6 @@ from tests.e2e.support import (
     ServerThread,
     answer_survey,
     build_app,
-    chromium,
     complete_page_steps,
     create_study,
     drive_trial,
@@ -65,12 +64,6 @@ def site(tmp_path_factory):
     with ServerThread(app, free_port()) as server:
         people = create_study(app, PROTOCOL, 6, server.url)
         yield app, server, people
-
-
-@pytest.fixture(scope="module")
-def browser():
-    with chromium() as browser:
-        yield browser
 
 
 @pytest.fixture
@@ -119,6 +112,12 @@ def press(page, button: int, hold_s: float = 0.25) -> None:
     time.sleep(hold_s)
     page.evaluate(f"window.__pad.setButton({button}, false)")
     time.sleep(0.1)
+
+
+def finish_early(page) -> None:
+    """Start twice during a trial: "Finish early" asks for a second press."""
+    press(page, BUTTON_START)
+    press(page, BUTTON_START)
 
 
 def test_consent_and_the_illustrated_controls_page(site, page, shots):
@@ -197,7 +196,7 @@ def test_a_trial_driven_by_the_gamepad(site, page, shots):
     assert session.snapshot().state == "running"
 
     page.screenshot(path=str(shots / "04_trial_running.png"))
-    press(page, BUTTON_START)  # finish early
+    finish_early(page)
     until_js(page, "!document.getElementById('end-continue').disabled", timeout_s=20)
     assert page.locator("#end-title").inner_text() == "Trial finished"
     page.screenshot(path=str(shots / "05_trial_end.png"))
@@ -263,14 +262,14 @@ def test_reloading_resumes_at_the_first_unfinished_step(site, page, shots):
     app, server, people = site
     person = people[3]
     complete_page_steps(server.url, person.token)
-    page.add_init_script(HIDE_VIEWER_SCRIPT)
+    # The viewer stays visible: Start is enabled only once it has drawn the scene.
     page.goto(link_of(server, person))
     session = session_of(app, person.token)
-    until_js(page, "!document.getElementById('intro-start').disabled", timeout_s=30)
+    until_js(page, "!document.getElementById('intro-start').disabled", timeout_s=90)
     page.click("#intro-start")
     wait_until(lambda: session.snapshot().state == "running", message="the trial to start")
     page.reload()  # a crash or an accidental reload in the middle of the trial
-    until_js(page, "!document.getElementById('intro-start').disabled", timeout_s=30)
+    until_js(page, "!document.getElementById('intro-start').disabled", timeout_s=90)
     assert "Practice · trial 1 of 1" in page.locator(".hud-heading").inner_text()
 
     from sqlalchemy import select
@@ -287,7 +286,7 @@ def test_reloading_resumes_at_the_first_unfinished_step(site, page, shots):
     page.click("#intro-start")
     wait_until(lambda: session.snapshot().state == "running", message="attempt 2 to start")
     time.sleep(0.4)  # let the click's 150 ms button pulse end, so the next press is a new edge
-    press(page, BUTTON_START)
+    finish_early(page)
     until_js(page, "!document.getElementById('end-continue').disabled", timeout_s=20)
     assert attempts() == [(1, "interrupted"), (2, "completed")]
     drive_trial(server.url, person.token)

@@ -1,6 +1,7 @@
 // The trial page: polls the controller every animation frame, streams it over the input
 // websocket and draws the HUD from the server's status messages.
 import { Controller } from "./controller.js";
+import { ViewerResolution } from "./viewer_resolution.js";
 
 const root = document.getElementById("trial");
 const nextUrl = root.dataset.nextUrl;
@@ -12,6 +13,19 @@ const timeLeft = el("time-left");
 const modeBox = el("hud-mode");
 const modeLabel = el("mode-label");
 const modeCount = el("mode-count");
+const modeHelp = el("mode-help");
+const gripperState = el("gripper-state");
+
+// What each mode's stick does, in words (the labels name the directions: x forward, y sideways,
+// z up; yaw turns the gripper, roll and pitch tilt it).
+const MODE_HELP = {
+  "x-y": "stick moves the gripper over the table",
+  translation: "stick moves the gripper over the table",
+  "z-yaw": "forward/back raises and lowers the gripper; left/right turns it",
+  "rotation-translation": "forward/back raises and lowers the gripper; left/right turns it",
+  "roll-pitch": "stick tilts the gripper",
+  rotation: "stick tilts the gripper",
+};
 const subtaskList = el("subtasks");
 const inputStatus = el("input-status");
 const startButton = el("start-button");
@@ -33,15 +47,42 @@ let status = { state: "connecting" };
 let reconnectDelay = 500;
 let finished = false;
 
-// Keys pressed while the scene (an iframe of the same origin) has focus count too.
+// The viewer (viser's client, usually from another origin and then in a process of its own) posts
+// its keys, when it first drew the scene and how fast it draws (see viewer_probe.js).
 const viewer = el("viewer");
-viewer.addEventListener("load", () => {
-  try {
-    controller.attach(viewer.contentWindow);
-  } catch (err) {
-    /* not same-origin: keys work when the page has focus */
+const viewerOrigin = root.dataset.viewerOrigin;
+const scene = { drawn: false, fps: null };
+const resolution = new ViewerResolution(viewer.parentElement);
+window.addEventListener("message", (event) => {
+  if (event.source !== viewer.contentWindow || event.origin !== viewerOrigin) return;
+  const message = event.data || {};
+  if (message.source !== "teleop-viewer") return;
+  if (message.type === "key") controller.viewerKey(message.kind, message.code, message.repeat);
+  else if (message.type === "blur") controller.keys.clear();
+  else if (message.type === "first-frame") {
+    scene.drawn = true;
+    render(status);
+  } else if (message.type === "frame-rate" && Number.isFinite(message.fps)) {
+    scene.fps = message.fps;
+    resolution.report(message.frame_ms);
+    warnIfSlow(message.frame_ms);
   }
 });
+
+// Before a trial, a computer that draws under 10 frames a second even at the smallest resolution
+// is told so, rather than having its trial interrupted later.
+const SLOW_FRAME_MS = 100;
+const slowWarning = el("slow-warning");
+function warnIfSlow(frameMs) {
+  if (status.state === "running" || !Number.isFinite(frameMs)) return;
+  const slow = resolution.atMinimum && frameMs > SLOW_FRAME_MS;
+  slowWarning.hidden = !slow;
+  if (slow) {
+    slowWarning.textContent =
+      `This computer draws the scene slowly (about ${Math.round(1000 / frameMs)} frames a second). ` +
+      "Close other programs and browser tabs, or tell the experimenter, before you start.";
+  }
+}
 
 function socketUrl(path) {
   const scheme = location.protocol === "https:" ? "wss:" : "ws:";
@@ -89,7 +130,7 @@ function send(now) {
   const message = {
     axes: [round(state.axes[0]), round(state.axes[1])],
     trigger: round(state.trigger),
-    buttons: state.buttons,
+    buttons: { ...state.buttons, start: gateStart(state.buttons.start, now) },
   };
   const text = JSON.stringify(message);
   const buttons = JSON.stringify(message.buttons);
@@ -105,6 +146,30 @@ function send(now) {
     lastSentAt = now;
   }
   updateInputStatus(state);
+}
+
+// The start button: before a trial it counts once the scene is drawn; during one it finishes the
+// trial only when pressed twice within CONFIRM_MS (the first press asks "Press again to finish").
+const CONFIRM_MS = 3000;
+let startHeld = false;
+let confirmUntil = 0;
+let finishing = false;
+function gateStart(pressed, now) {
+  const rising = pressed && !startHeld;
+  startHeld = pressed;
+  if (status.state !== "running") {
+    finishing = false;
+    return pressed && scene.drawn;
+  }
+  if (rising && now < confirmUntil) {
+    finishing = true;
+    confirmUntil = 0;
+  } else if (rising) {
+    confirmUntil = now + CONFIRM_MS;
+    render(status);
+  }
+  if (!pressed) finishing = false;
+  return finishing;
 }
 
 function round(v) {
@@ -135,6 +200,8 @@ function updateInputStatus(state) {
     ok = false;
   }
   if (inputStatus.textContent !== text) inputStatus.textContent = text;
+  const gripper = state.trigger >= 0.5 ? "closed" : "open";
+  if (gripperState.textContent !== gripper) gripperState.textContent = gripper;
   inputStatus.className = ok ? "input-status ok" : "input-status";
 }
 
@@ -149,6 +216,7 @@ function render(next) {
   if (next.n_modes > 1) {
     modeBox.hidden = false;
     modeLabel.textContent = next.mode_label || `mode ${next.mode + 1}`;
+    modeHelp.textContent = MODE_HELP[next.mode_label] || "";
     modeCount.textContent = `(${next.mode + 1} of ${next.n_modes})`;
   }
   for (const item of next.subtasks || []) {
@@ -156,10 +224,14 @@ function render(next) {
     if (li) li.classList.toggle("done", Boolean(item.done));
   }
   resetButton.disabled = next.state !== "running";
-  const ready = next.state === "ready" && next.connected;
+  // A trial starts only once the viewer has drawn the scene: nobody starts behind a blank view.
+  const ready = next.state === "ready" && next.connected && scene.drawn;
   startButton.disabled = !(ready || next.state === "running");
-  startButton.textContent = next.state === "running" ? "Finish early" : "Start trial";
+  const confirming = next.state === "running" && performance.now() < confirmUntil;
+  startButton.textContent = next.state !== "running" ? "Start trial" : confirming ? "Press again to finish" : "Finish early";
+  startButton.classList.toggle("confirming", confirming);
   introStart.disabled = !ready;
+  introStart.textContent = scene.drawn ? "Start trial" : "Loading the scene…";
   root.dataset.state = next.state;
 
   if (next.state === "running") {
