@@ -40,11 +40,12 @@ $(UV_STAMP):
 	$(LOCK_VENV)/bin/python -m pip install --quiet uv==$(UV_VERSION)
 	touch $(UV_STAMP)
 
-# Regenerates requirements.lock from pyproject.toml (runtime deps, the dev extra and the
-# build-system requires). Existing pins stay unless UPGRADE names them (or LOCK_ARGS=--upgrade).
+# Regenerates requirements.lock from pyproject.toml (runtime deps, the dev and cluster extras and
+# the build-system requires; the cluster extra is its own so that an install without Ray stays
+# possible, but the dev/test environment runs the cluster tests and so locks it too). Existing pins stay unless UPGRADE names them (or LOCK_ARGS=--upgrade).
 lock: $(UV_STAMP)
 	$(LOCK_VENV)/bin/python -c 'import tomllib; print(*tomllib.load(open("pyproject.toml", "rb"))["build-system"]["requires"], sep="\n")' > $(LOCK_VENV)/build-system.in
-	$(UV) pip compile pyproject.toml $(LOCK_VENV)/build-system.in --extra dev --generate-hashes \
+	$(UV) pip compile pyproject.toml $(LOCK_VENV)/build-system.in --extra dev --extra cluster --generate-hashes \
 		--python-version 3.11 --find-links $(FIND_LINKS) $(addprefix --upgrade-package ,$(UPGRADE)) \
 		$(LOCK_ARGS) --custom-compile-command 'make lock' -o requirements.lock >/dev/null
 

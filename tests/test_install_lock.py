@@ -25,6 +25,8 @@ TORCH_WHEEL = Path("/opt/wheels/torch-2.13.0+cpu-cp311-cp311-manylinux_2_28_x86_
 # Installer packages: pip is pinned by the Makefile, not the lock; setuptools is in the lock (the
 # build backend) and checked like any other pin; wheel is neither and may come with a venv.
 INSTALLERS = {"pip", "setuptools", "wheel"}
+# The extras `make lock` compiles into requirements.lock (the Makefile's --extra flags).
+LOCKED_EXTRAS = ("dev", "cluster")
 
 PIN = re.compile(r"^(?P<name>[A-Za-z0-9][A-Za-z0-9._-]*)(?:\[[^\]]*\])?==(?P<version>\S+)$")
 HASH = re.compile(r"^--hash=sha256:[0-9a-f]{64}$")
@@ -62,9 +64,10 @@ def locked_versions() -> dict[str, Version]:
 
 
 def direct_requirements() -> list[Requirement]:
-    """The runtime dependencies and the dev extra of pyproject.toml."""
+    """The runtime dependencies and the extras the lock is compiled with (dev, cluster) of pyproject.toml."""
     project = tomllib.loads(PYPROJECT.read_text())["project"]
-    return [Requirement(text) for text in project["dependencies"] + project["optional-dependencies"]["dev"]]
+    extras = project["optional-dependencies"]
+    return [Requirement(text) for text in project["dependencies"] + extras["dev"] + extras["cluster"]]
 
 
 def build_requirements() -> list[Requirement]:
@@ -154,7 +157,9 @@ def test_the_lock_satisfies_pyproject():
     unmet = {}
     for requirement in direct_requirements() + build_requirements():
         name = canonicalize_name(requirement.name)
-        if requirement.marker is not None and not requirement.marker.evaluate({"extra": "dev"}):
+        if requirement.marker is not None and not any(
+            requirement.marker.evaluate({"extra": extra}) for extra in LOCKED_EXTRAS
+        ):
             continue
         if name not in locked:
             unmet[name] = f"{requirement} is not in requirements.lock (run `make lock`)"
@@ -177,3 +182,10 @@ def test_pyproject_lower_bounds_are_the_locked_minor():
         if lower != [tested]:
             wrong[name] = f"{requirement}: lower bound should be >={tested} (locked {locked[name]})"
     assert not wrong, f"raise the pyproject ranges to what the lock tested: {wrong}"
+
+
+def test_the_lock_is_compiled_with_the_extras_the_tests_check():
+    lock_recipe = MAKEFILE.read_text().split("\nlock:", 1)[1].split("\n\n", 1)[0]
+    compiled = re.findall(r"--extra (\S+)", lock_recipe)
+    assert sorted(compiled) == sorted(LOCKED_EXTRAS), f"make lock compiles extras {compiled}, the tests check {LOCKED_EXTRAS}"
+    assert "ray" in lock_entries(), "requirements.lock does not pin ray (the cluster extra)"
