@@ -62,6 +62,7 @@ def _run_train(args: argparse.Namespace) -> int:
         val_fraction=args.val_fraction,
         epochs=args.epochs,
         progress=show_progress,
+        executor=getattr(args, "executor", None),
     )
     out = save_action_map(result.action_map, args.out, task=demos.task, training=result.metadata())
     summary = {
@@ -153,6 +154,7 @@ def _run_train_recipes(args: argparse.Namespace) -> int:
         screen=not args.no_screen,
         progress=not args.json and sys.stderr.isatty(),
         work_dir=args.work,
+        executor=getattr(args, "executor", None),
     )
     if args.json:
         print(json.dumps(manifest, indent=2))

@@ -16,7 +16,7 @@ schedule (epochs, learning rate, batch size, seeds tried) and how it is checked.
 
 Everything is seeded and training runs on one thread per job, so a rebuild gives the same weights
 (``weights_sha256`` in the manifest; the files' own sha256 also covers their creation time).
-Jobs run in separate processes (``jobs``), each on one core.
+Jobs run in separate processes (``jobs``), each on one core, or on a Ray cluster (``executor``).
 """
 
 from __future__ import annotations
@@ -40,6 +40,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 
 from server.core.config import SHIPPED_CHECKPOINT_DIR
 from server.kernel.errors import ConfigError, validation_problems
+from server.kernel.fanout import executor_or_local, run_all, width
 
 RECIPES_FILE = SHIPPED_CHECKPOINT_DIR / "recipes.yaml"
 MANIFEST_FILE = "manifest.json"
@@ -333,38 +334,6 @@ def _screen_one(file: str | None, task: str, robot: str, checks: CheckRecipe, ou
 # --- the build -----------------------------------------------------------------------------------
 
 
-class _InProcess(concurrent.futures.Executor):
-    """``jobs=1``: run each call here, at submit time (no worker start-up)."""
-
-    def submit(self, fn, /, *args, **kwargs) -> concurrent.futures.Future:
-        future: concurrent.futures.Future = concurrent.futures.Future()
-        try:
-            future.set_result(fn(*args, **kwargs))
-        except BaseException as exc:  # noqa: BLE001 - handed to the caller through the future
-            future.set_exception(exc)
-        return future
-
-
-def _pool(jobs: int) -> concurrent.futures.Executor:
-    if jobs == 1:
-        return _InProcess()
-    # spawn: a fresh interpreter per worker (no copied torch or MuJoCo state, deterministic).
-    return concurrent.futures.ProcessPoolExecutor(max_workers=jobs, mp_context=multiprocessing.get_context("spawn"))
-
-
-def _run_all(pool, calls: list[tuple], label: str, progress: bool) -> list[Any]:
-    from tqdm import tqdm
-
-    futures = [pool.submit(*call) for call in calls]
-    results: list[Any] = [None] * len(futures)
-    index = {f: i for i, f in enumerate(futures)}
-    with tqdm(total=len(futures), desc=label, unit="job", disable=not progress, file=sys.stderr, leave=True) as bar:
-        for future in concurrent.futures.as_completed(futures):
-            results[index[future]] = future.result()
-            bar.update(1)
-    return results
-
-
 def build(
     recipes_path: str | Path = RECIPES_FILE,
     out_dir: str | Path | None = None,
@@ -374,6 +343,7 @@ def build(
     screen: bool = True,
     progress: bool = False,
     work_dir: str | Path | None = None,
+    executor: concurrent.futures.Executor | None = None,
 ) -> dict[str, Any]:
     """Rebuild the checkpoints of ``recipes_path`` into ``out_dir`` and write their manifest.
 
@@ -386,6 +356,9 @@ def build(
         screen: Run the simulated-participant screen.
         progress: Progress bars on stderr.
         work_dir: Where the demonstrations are recorded (default a temporary folder, removed after).
+        executor: Where the jobs run (e.g. a Ray cluster, :mod:`server.cluster`); default
+            :func:`server.kernel.fanout.local_executor` of ``jobs``. The jobs read and write
+            ``work_dir`` and ``out_dir``, so its workers must see this machine's files.
 
     Returns:
         The manifest dict.
@@ -394,7 +367,7 @@ def build(
     recipes_hash = file_sha256(recipes_path)  # of what is built, even if the file changes meanwhile
     recipes = load_recipes(recipes_path)
     out = Path(out_dir) if out_dir is not None else recipes_path.parent
-    if jobs < 1:
+    if executor is None and jobs < 1:
         raise ConfigError(f"jobs must be >= 1, got {jobs}")
     selected = recipes.checkpoints if not only else [recipes.get(f) for f in only]
     out.mkdir(parents=True, exist_ok=True)
@@ -404,12 +377,13 @@ def build(
     work.mkdir(parents=True, exist_ok=True)
     started = time.perf_counter()
     try:
-        with _pool(jobs) as pool:
+        with executor_or_local(executor, jobs) as pool:
+            jobs_used = width(pool)
             demo_names = sorted({c.demos for c in selected})
             demo_calls = [(_record_demos, n, recipes.demonstrations[n], work) for n in demo_names]
-            demo_runs = _run_all(pool, demo_calls, "demonstrations", progress)
+            demo_runs = run_all(pool, demo_calls, "demonstrations", progress)
             train_calls = [(_train_one, c, recipes.schedules[c.schedule], recipes.checks, work, out) for c in selected]
-            entries = _run_all(pool, train_calls, "train + verify", progress)
+            entries = run_all(pool, train_calls, "train + verify", progress)
             screens: dict[str | None, dict] = {}
             baselines: dict[str, dict] = {}
             if screen and recipes.checks.screen_participants > 0:
@@ -417,7 +391,7 @@ def build(
                 pairs = sorted({(e["task"], e["robot"]) for e in entries})
                 calls = [(_screen_one, f, t, r, recipes.checks, out) for f, t, r in targets]
                 calls += [(_screen_one, None, t, r, recipes.checks, out) for t, r in pairs]
-                results = _run_all(pool, calls, "screen", progress)
+                results = run_all(pool, calls, "screen", progress)
                 for result in results:
                     if result["file"] is None:
                         baselines[f"{result['task']}/{result['robot']}"] = result
@@ -447,7 +421,7 @@ def build(
         "built_utc": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
         "build": {
             "command": "teleop-study train-recipes" + (f" --only {' '.join(only)}" if only else ""),
-            "jobs": jobs,
+            "jobs": jobs_used,
             "wall_seconds": round(wall, 1),
             "machine": f"{platform.machine()}, {multiprocessing.cpu_count()} cores, Python {platform.python_version()}",
         },

@@ -28,6 +28,7 @@ import hashlib
 import json
 import sys
 import time
+from concurrent.futures import Executor
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -37,6 +38,7 @@ from models.base import ACTION_MAPS, ActionMap, ActionMapConfig, coerce_config
 from models.learned import nets
 from models.learned._base import LearnedActionMap, Normalisation
 from server.kernel.errors import ConfigError, DemonstrationError, TeleopStudyError
+from server.kernel.fanout import InProcess, executor_or_local, run_all
 from server.sim.demos import DemoSet
 
 #: The thesis keeps the best of ten seeds (§4.1.1).
@@ -206,6 +208,23 @@ def _progress_bar(enabled: bool, total: int, name: str):
     )
 
 
+def _fit_seed(map_cls, data: dict[str, Any], run_seed: int, on_epoch=None) -> tuple[SeedResult, Any]:
+    """Train one seed of ``map_cls`` on ``data`` (the fit's arrays and config): one unit of work."""
+    outcome = map_cls.fit(**data, seed=run_seed, progress=on_epoch)
+    return SeedResult(run_seed, outcome.train_loss, outcome.val_loss, outcome.seconds), outcome
+
+
+def _epoch_callback(bar, name: str, run_seed: int, run: int, n_runs: int):
+    """The ``progress`` callback of one seed's fit: the epoch bar with the current loss."""
+
+    def on_epoch(epoch: int, loss: float) -> None:
+        bar.set_description(f"train {name} seed {run_seed} ({run + 1}/{n_runs})", refresh=False)
+        bar.update(1)
+        bar.set_postfix(loss=f"{loss:.4g}", refresh=False)
+
+    return on_epoch
+
+
 def train_action_map(
     name: str,
     demos: DemoSet,
@@ -217,6 +236,7 @@ def train_action_map(
     epochs: int | None = None,
     progress: bool = False,
     backend: str = "numpy",
+    executor: Executor | None = None,
 ) -> TrainingResult:
     """Train map ``name`` on ``demos`` and keep the best of ``seeds`` seeds by validation loss.
 
@@ -230,6 +250,8 @@ def train_action_map(
         epochs: Overrides ``config.epochs`` when given.
         progress: Show a tqdm progress bar with the current loss on stderr.
         backend: Run-time backend of the returned map ("numpy" or "torch").
+        executor: Where the seeds train, one unit each (e.g. a Ray cluster, :mod:`server.cluster`);
+            default here, one after another. The same seeds give the same weights anywhere.
     """
     map_cls = ACTION_MAPS.get(name)
     cfg = coerce_config(map_cls.config_class, config, name)
@@ -286,35 +308,16 @@ def train_action_map(
     x_val = q_val - state_mean if len(q_val) else None
     xdot_val = qdot_val / scale if len(q_val) else None
 
-    results: list[tuple[SeedResult, Any]] = []
-    best_so_far = np.inf
     epochs_per_seed = 1 if map_cls.closed_form else cfg.epochs
     n_runs = 1 if map_cls.closed_form else seeds  # a closed-form fit is the same for every seed
-    with _progress_bar(progress, n_runs * epochs_per_seed, name) as bar:
-        for run in range(n_runs):
-            run_seed = seed + run
-            bar.set_description(f"train {name} seed {run_seed} ({run + 1}/{n_runs})")
-
-            def on_epoch(epoch: int, loss: float) -> None:
-                bar.update(1)
-                bar.set_postfix(loss=f"{loss:.4g}", refresh=False)
-
-            outcome = map_cls.fit(
-                state_dim=state_dim,
-                config=cfg,
-                x_train=x_train,
-                xdot_train=xdot_train,
-                x_val=x_val,
-                xdot_val=xdot_val,
-                seed=run_seed,
-                progress=on_epoch,
-            )
-            results.append(
-                (SeedResult(run_seed, outcome.train_loss, outcome.val_loss, outcome.seconds), outcome)
-            )
-            if outcome.val_loss is not None:
-                best_so_far = min(best_so_far, outcome.val_loss)
-                bar.set_postfix(val_loss=f"{outcome.val_loss:.4g}", best_val=f"{best_so_far:.4g}", refresh=True)
+    data = dict(state_dim=state_dim, config=cfg, x_train=x_train, xdot_train=xdot_train, x_val=x_val, xdot_val=xdot_val)
+    with executor_or_local(executor) as pool:
+        here = isinstance(pool, InProcess)  # the epoch bar can follow only a fit in this process
+        bar = _progress_bar(progress and here, n_runs * epochs_per_seed, name)
+        calls = [(_fit_seed, map_cls, data, seed + run, _epoch_callback(bar, name, seed + run, run, n_runs) if here else None)
+                 for run in range(n_runs)]
+        with bar:
+            results: list[tuple[SeedResult, Any]] = run_all(pool, calls, f"train {name}", progress and not here)
 
     def selection_key(item: tuple[SeedResult, Any]) -> tuple[float, int]:
         result = item[0]

@@ -3,6 +3,8 @@
 Each feature area contributes its subcommands from a module with a ``register(subparsers)``
 function; :data:`COMMAND_MODULES` lists them. A :class:`~server.kernel.errors.TeleopStudyError` becomes a
 one-line ``error: ...`` on stderr and exit status 2; anything else is a bug and keeps its traceback.
+The batch commands (:data:`server.cluster.FAN_OUT_COMMANDS`) also take ``--ray ADDRESS``: their
+``args.executor`` is then a Ray executor (:mod:`server.cluster`), else None (their local one).
 """
 
 from __future__ import annotations
@@ -11,7 +13,7 @@ import argparse
 import importlib
 import sys
 
-from server import __version__
+from server import __version__, cluster
 from server.kernel.errors import TeleopStudyError
 
 COMMAND_MODULES = (
@@ -35,6 +37,8 @@ def build_parser() -> argparse.ArgumentParser:
     subparsers = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
     for module_name in COMMAND_MODULES:
         importlib.import_module(module_name).register(subparsers)
+    for name in cluster.FAN_OUT_COMMANDS:
+        cluster.add_ray_option(subparsers.choices[name])
     return parser
 
 
@@ -42,7 +46,9 @@ def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
-        result = args.func(args)
+        with cluster.executor_for(args) as executor:
+            args.executor = executor
+            result = args.func(args)
     except TeleopStudyError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

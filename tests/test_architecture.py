@@ -29,8 +29,12 @@ PACKAGES = ("server", "models", "analysis")
 
 #: The core: simulation, control, the action maps and the analysis.
 CORE = ("server.sim", "server.control", "models", "analysis")
-#: What the core must not import: the web, the API, the live sessions and the pilots.
-UPPER = ("server.web", "server.api", "server.live", "server.pilot")
+#: What the core must not import: the web, the API, the live sessions, the pilots and the cluster
+#: code (Ray is an optional extra; the core takes an executor, :mod:`server.kernel.fanout`).
+UPPER = ("server.web", "server.api", "server.live", "server.pilot", "server.cluster")
+#: The one package that may import Ray (and only its modules other than ``__init__``, so that the
+#: CLI can read ``--ray`` without paying for the import).
+RAY_PACKAGE = "server.cluster"
 
 #: Import cycles allowed for now, each as the set of modules of one strongly connected component,
 #: with the reason beside it. None at present. Issue 15's items 2-4 (the participant flow, the live
@@ -200,7 +204,7 @@ def test_no_import_cycle(edges):
     assert not stale, f"KNOWN_CYCLES allows cycles that no longer exist; remove them: {stale}"
 
 
-def test_the_core_does_not_import_the_web_api_live_or_pilot(edges):
+def test_the_core_does_not_import_the_web_api_live_pilot_or_cluster(edges):
     def within(module: str, floors: tuple[str, ...]) -> bool:
         return any(module == floor or module.startswith(floor + ".") for floor in floors)
 
@@ -264,3 +268,35 @@ def test_the_kernel_imports_nothing_of_the_project(edges):
     outside = sorted({(e.importer, e.imported) for e in edges
                       if e.importer.startswith("server.kernel") and not e.imported.startswith("server.kernel") and e.imported != "server"})
     assert not outside, f"server.kernel must stand alone, but imports {outside}"
+
+
+def external_imports(modules: dict[str, tuple[Path, bool]], name: str) -> list[tuple[str, int]]:
+    """(module, line) of every import of the top-level package ``name`` by one of ``modules``,
+    anywhere in the module (function-level imports included)."""
+    found = []
+    for module, (path, _) in modules.items():
+        for node in ast.walk(ast.parse(path.read_text(), filename=str(path))):
+            names = [a.name for a in node.names] if isinstance(node, ast.Import) else (
+                [node.module or ""] if isinstance(node, ast.ImportFrom) and not node.level else [])
+            found += [(module, node.lineno) for n in names if n == name or n.startswith(name + ".")]
+    return found
+
+
+def test_only_the_cluster_package_imports_ray():
+    modules = project_modules()
+    outside = [(m, line) for m, line in external_imports(modules, "ray")
+               if not m.startswith(RAY_PACKAGE + ".")]
+    assert not outside, f"ray is imported outside {RAY_PACKAGE}'s modules (or by its __init__): {outside}"
+    assert external_imports({m: v for m, v in modules.items() if m.startswith(RAY_PACKAGE + ".")}, "ray"), (
+        "the walk found no import of ray in the cluster package: it is not looking"
+    )
+
+
+def test_the_cli_and_the_web_server_start_without_importing_ray():
+    import subprocess
+    import sys
+
+    code = ("import sys, server.cli, server.web, server.commands.serve; server.cli.build_parser(); "
+            "print(sorted(m for m in sys.modules if m == 'ray' or m.startswith('ray.')))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, timeout=120, cwd=ROOT)
+    assert out.stdout.strip() == "[]", f"importing the CLI and the web server imported {out.stdout.strip()}"

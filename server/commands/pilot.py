@@ -88,6 +88,8 @@ def _load_map(spec: str, robot: str | None, task: str):
 
 
 def cmd_screen(args: argparse.Namespace) -> int:
+    import sys
+
     from server.control.screen import screen_map
     from server.sim.tasks import get_task
 
@@ -101,6 +103,8 @@ def cmd_screen(args: argparse.Namespace) -> int:
         participants=args.participants,
         seed=args.seed,
         time_limit_s=args.time_limit,
+        executor=getattr(args, "executor", None),
+        progress=not args.json and sys.stderr.isatty(),
     )
     if args.json:
         print(json.dumps(report, indent=2))
@@ -137,6 +141,7 @@ def cmd_pilot(args: argparse.Namespace) -> int:
         checkpoint_dir=settings.checkpoint_dir,
         study_name=args.name,
         log=log,
+        executor=getattr(args, "executor", None),
     )
     payload = {
         "study_id": report.study_id,

@@ -3,14 +3,16 @@
 
 from __future__ import annotations
 
-from dataclasses import asdict
+from concurrent.futures import Executor
+from dataclasses import asdict, replace
 
 import numpy as np
 
 from models import make_action_map
 from models.base import ActionMap
-from server.control.loop import ControlLoop
+from server.control.loop import ControlLoop, LoopConfig
 from server.control.simulated_participant import ParticipantSkill, run_simulated_trial
+from server.kernel.fanout import executor_or_local, run_all
 from server.sim.scene import Scene
 
 
@@ -30,6 +32,13 @@ def _summarise(outcomes: list) -> dict:
     }
 
 
+def _screen_trial(task: str, action_map: ActionMap, time_limit_s: float | None, seed: int, skill: ParticipantSkill | None):
+    """One simulated participant's trial with ``action_map`` (scene and participant seed ``seed``),
+    without its control loop (the screen needs its figures only, and a loop does not pickle)."""
+    loop = ControlLoop(Scene(task, action_map.robot), action_map, config=LoopConfig(time_limit_s=time_limit_s), seed=seed)
+    return replace(run_simulated_trial(loop, seed=seed, skill=skill), loop=None)
+
+
 def screen_map(
     action_map: ActionMap,
     *,
@@ -40,25 +49,28 @@ def screen_map(
     baseline: str = "cartesian_ms",
     time_limit_s: float | None = None,
     with_baseline: bool = True,
+    executor: Executor | None = None,
+    progress: bool = False,
 ) -> dict:
     """Run ``participants`` simulated participants with ``action_map`` and with ``baseline``.
 
     Participant i uses scene seed ``seed + i`` and the same participant seed for both maps, so the
     comparison is paired. ``with_baseline=False`` runs the map alone (``baseline_result`` is None),
-    for a caller that screens several maps of one task against one baseline run.
+    for a caller that screens several maps of one task against one baseline run. Every trial is
+    one unit of work on ``executor`` (default: here, one after another); the results do not
+    depend on where they ran.
     """
-    from server.control.loop import LoopConfig
-
     robot = action_map.robot
-    config = LoopConfig(time_limit_s=time_limit_s)
-    results: dict[str, list] = {"map": [], "baseline": []}
     candidates = [("map", action_map)]
     if with_baseline:
         candidates.append(("baseline", make_action_map(baseline, robot)))
-    for i in range(participants):
-        for key, candidate in candidates:
-            loop = ControlLoop(Scene(task, robot), candidate, config=config, seed=seed + i)
-            results[key].append(run_simulated_trial(loop, seed=seed + i, skill=skill))
+    units = [(key, candidate, seed + i) for i in range(participants) for key, candidate in candidates]
+    calls = [(_screen_trial, task, candidate, time_limit_s, trial_seed, skill) for _, candidate, trial_seed in units]
+    with executor_or_local(executor) as pool:
+        outcomes = run_all(pool, calls, f"screen {action_map.name}", progress)
+    results: dict[str, list] = {"map": [], "baseline": []}
+    for (key, _, _), outcome in zip(units, outcomes):
+        results[key].append(outcome)
     report = {
         "task": task,
         "robot": robot,

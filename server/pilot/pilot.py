@@ -12,7 +12,9 @@ end through :func:`server.services.participation.store_result`; survey steps are
 from __future__ import annotations
 
 import time
-from collections import defaultdict
+from collections import defaultdict, deque
+from collections.abc import Generator
+from concurrent.futures import FIRST_COMPLETED, Executor, Future, wait
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -22,6 +24,7 @@ from server.control.loop import ControlLoop, LoopConfig
 from server.live.loaded import build_action_map
 from server.live.trial import TrialResult
 from server.control.simulated_participant import ParticipantSkill, run_simulated_trial
+from server.kernel.fanout import executor_or_local, width
 from server.pilot.surveys import TrialSummary, answer_survey_step
 from server.protocols import load_protocol
 from server.services import audit, enrolment, participation, runs, studies
@@ -56,9 +59,16 @@ def run_pilot(
     skill: ParticipantSkill | None = None,
     study_name: str | None = None,
     log=None,
+    executor: Executor | None = None,
 ) -> PilotReport:
     """Create a study from ``protocol_path``, enrol ``participants`` simulated participants and run
-    each through its whole plan, headless and faster than real time."""
+    each through its whole plan, headless and faster than real time.
+
+    Each trial's simulation is one unit of work on ``executor`` (e.g. a Ray cluster,
+    :mod:`server.cluster`); default here, one participant after another. This process does every
+    database step; up to :func:`~server.kernel.fanout.width` participants are under way at once,
+    and the stored results do not depend on where the trials ran.
+    """
     protocol, source = load_protocol(protocol_path, checkpoint_dir=checkpoint_dir)
     upgrade(db_url)
     engine = make_engine(db_url)
@@ -71,11 +81,11 @@ def run_pilot(
                 base_url="http://pilot.invalid", mode="headless",
             )
             report = PilotReport(study_id=study.id, study_name=study.name)
-        for index, entry in enumerate(enrolled):
-            with factory() as db:
-                participant = enrolment.participant_by_token(db, entry.token)
-                _run_participant(db, factory, participant, report, checkpoint_dir, skill, seed + index, log)
-            report.participants.append(entry.participant)
+        flows = [_participant_flow(factory, entry.token, report, checkpoint_dir, seed + index, log)
+                 for index, entry in enumerate(enrolled)]
+        with executor_or_local(executor) as pool:
+            _drive(flows, pool, skill)
+        report.participants.extend(entry.participant for entry in enrolled)
         with factory() as db:
             audit.record(db, actor="pilot", action="study.pilot", study_id=report.study_id, participants=participants)
             db.commit()
@@ -96,7 +106,37 @@ def create_pilot_study(db, protocol, source: str, *, participants: int, seed: in
     return study, enrolled
 
 
-def _run_participant(db, factory, participant, report, checkpoint_dir, skill, seed, log) -> None:
+def _drive(flows: list, executor: Executor, skill: ParticipantSkill | None) -> None:
+    """Run the participants' flows: each yields the trial specs it needs simulated and is sent
+    back their results. At most ``width(executor)`` flows wait for a trial at once, in order."""
+    waiting = deque(flows)
+    running: dict[Future, Generator] = {}
+
+    def advance(flow: Generator, result) -> None:
+        try:
+            spec = flow.send(result)
+        except StopIteration:
+            return
+        running[executor.submit(_simulate, spec, skill)] = flow
+
+    while waiting or running:
+        while waiting and len(running) < width(executor):
+            advance(waiting.popleft(), None)
+        if running:
+            done, _ = wait(running, return_when=FIRST_COMPLETED)
+            for future in sorted(done, key=list(running).index):
+                advance(running.pop(future), future.result())
+
+
+def _participant_flow(factory, token: str, report, checkpoint_dir, seed, log) -> Generator:
+    """One participant's whole plan through the services, in this process: yields each trial's
+    spec and is sent its ``(result, time limit)``."""
+    with factory() as db:
+        participant = enrolment.participant_by_token(db, token)
+        yield from _run_participant(db, factory, participant, report, checkpoint_dir, seed, log)
+
+
+def _run_participant(db, factory, participant, report, checkpoint_dir, seed, log) -> Generator:
     rng = np.random.default_rng([seed, 11])
     session = runs.open_session(db, participant)
     block_trials: dict[int, list[TrialSummary]] = defaultdict(list)
@@ -117,7 +157,8 @@ def _run_participant(db, factory, participant, report, checkpoint_dir, skill, se
         trial = runs.begin_trial(
             db, participant, step.key, idempotency_key=participation.new_idempotency_key(), session_id=session.id
         )
-        result, time_limit_s = _simulate(spec, skill)
+        db.commit()  # nothing of this participant's stays open while its trial runs elsewhere
+        result, time_limit_s = yield spec
         participation.store_result(factory, trial.id, result)
         db.expire_all()
         report.trials += 1

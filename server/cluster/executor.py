@@ -1,0 +1,88 @@
+"""Ray tasks behind :class:`concurrent.futures.Executor`, the batch commands' executor interface
+(:mod:`server.kernel.fanout`).
+
+Every ``submit(fn, *args)`` becomes one Ray task asking for one CPU, and its
+:class:`concurrent.futures.Future` follows the task's ``ObjectRef``. The call and its result travel
+pickled as one bytes object each, as to a process pool: Ray's own zero-copy transport would hand
+numpy arrays over read-only, which MuJoCo's bindings (and any unit that writes into an array it
+was given) refuse. Functions travel by reference (module and name), so every node runs the same
+version of this project (and of Ray). A task that loses its node is retried elsewhere by Ray (its
+default ``max_retries``): every unit is a pure function of its arguments, so a retry gives the same
+result.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures
+import logging
+import pickle
+from typing import Any
+
+import ray
+
+from server.kernel.errors import ConfigError
+
+#: Addresses with a meaning of their own: ``auto`` joins the cluster this machine is part of
+#: (``ray start``), ``local`` starts a private one in this process and stops it afterwards.
+AUTO, LOCAL = "auto", "local"
+
+
+class RayExecutor(concurrent.futures.Executor):
+    """Ray tasks on the cluster at ``address`` (``auto``, ``local``, ``HOST:PORT`` of a head's GCS,
+    or ``ray://HOST:PORT`` of a Ray client server).
+
+    Connects on construction; :meth:`shutdown` disconnects (and stops a ``local`` cluster). When
+    this process is already connected (e.g. a test's cluster), that connection is used and left open.
+    """
+
+    def __init__(self, address: str, *, cpus_per_task: float = 1.0) -> None:
+        address = address.strip()
+        if not address:
+            raise ConfigError("--ray needs an address: auto, local, HOST:PORT or ray://HOST:PORT")
+        self.address = address
+        self._task = ray.remote(num_cpus=cpus_per_task)(_run_pickled)
+        self._connected_here = not ray.is_initialized()
+        if self._connected_here:
+            _connect(address)
+        self.width = max(1, int(ray.cluster_resources().get("CPU", 1) // cpus_per_task))
+
+    def submit(self, fn, /, *args, **kwargs) -> concurrent.futures.Future:
+        outcome: concurrent.futures.Future = concurrent.futures.Future()
+        pickled = self._task.remote(ray.cloudpickle.dumps((fn, args, kwargs))).future()
+
+        def unpickle(done: concurrent.futures.Future) -> None:
+            try:
+                outcome.set_result(pickle.loads(done.result()))
+            except BaseException as exc:  # noqa: BLE001 - handed to the caller through the future
+                outcome.set_exception(exc)
+
+        pickled.add_done_callback(unpickle)
+        return outcome
+
+    def shutdown(self, wait: bool = True, *, cancel_futures: bool = False) -> None:
+        if self._connected_here and ray.is_initialized():
+            ray.shutdown()
+        self._connected_here = False
+
+    def describe(self) -> str:
+        return f"Ray cluster at {self.address} ({self.width} CPUs)"
+
+
+def _run_pickled(call: bytes) -> bytes:
+    """The task: unpickle ``(fn, args, kwargs)``, call it, pickle what it returns."""
+    fn, args, kwargs = pickle.loads(call)
+    return ray.cloudpickle.dumps(fn(*args, **kwargs))
+
+
+def _connect(address: str) -> None:
+    options: dict[str, Any] = {"logging_level": logging.WARNING, "log_to_driver": True}
+    try:
+        if address == LOCAL:
+            ray.init(include_dashboard=False, **options)
+        else:
+            ray.init(address=address, **options)
+    except (ConnectionError, RuntimeError, ValueError) as exc:
+        raise ConfigError(f"cannot join the Ray cluster at {address!r}: {exc}") from None
+
+
+__all__ = ["AUTO", "LOCAL", "RayExecutor"]
