@@ -35,6 +35,7 @@ from models.recipes import RECIPES_FILE, build, entry_for, read_manifest, weight
 from server.cli import main  # noqa: E402
 from server.cluster.executor import RayExecutor  # noqa: E402
 from server.core.config import get_settings  # noqa: E402
+from server.kernel.errors import ConfigError  # noqa: E402
 
 pytestmark = pytest.mark.cluster
 
@@ -90,6 +91,17 @@ def test_the_units_run_on_both_nodes(cluster):
         nodes = {future.result() for future in [executor.submit(where, 1.0) for _ in range(4)]}
     assert nodes == {node["NodeID"] for node in ray_nodes(cluster)}
     assert len(nodes) == 2
+
+
+def refuse(what: str) -> None:
+    raise ConfigError(f"no such map: {what!r}")
+
+
+def test_a_units_error_reaches_the_caller_as_itself(cluster):
+    with RayExecutor(cluster.address) as executor:
+        with pytest.raises(ConfigError) as raised:
+            executor.submit(refuse, "nope").result()
+    assert type(raised.value) is ConfigError and str(raised.value) == "no such map: 'nope'"
 
 
 def ray_nodes(cluster) -> list[dict]:

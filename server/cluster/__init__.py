@@ -28,6 +28,7 @@ ENV_VAR = "TELEOP_RAY_ADDRESS"
 #: The commands whose units fan out (``--ray`` is added to each by :func:`add_ray_option`).
 FAN_OUT_COMMANDS = ("pilot", "screen", "train", "train-recipes")
 
+NO_ADDRESS = "--ray needs an address: auto, local, HOST:PORT or ray://HOST:PORT"
 RAY_HELP = (
     "run the independent units on the Ray cluster at ADDRESS: auto (the cluster this machine "
     "joined with `ray start`), local (a private one in this process), HOST:PORT (a head node) or "
@@ -45,7 +46,7 @@ def ray_address(args: argparse.Namespace) -> str | None:
         return None
     address = args.ray if args.ray is not None else os.environ.get(ENV_VAR) or None
     if address is not None and not address.strip():
-        raise ConfigError("--ray needs an address: auto, local, HOST:PORT or ray://HOST:PORT")
+        raise ConfigError(NO_ADDRESS)
     return address
 
 

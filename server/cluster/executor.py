@@ -20,11 +20,12 @@ from typing import Any
 
 import ray
 
+from server.cluster import NO_ADDRESS
 from server.kernel.errors import ConfigError
 
-#: Addresses with a meaning of their own: ``auto`` joins the cluster this machine is part of
-#: (``ray start``), ``local`` starts a private one in this process and stops it afterwards.
-AUTO, LOCAL = "auto", "local"
+#: The address that starts a private cluster in this process (stopped on shutdown); ``auto``, the
+#: cluster this machine joined with ``ray start``, is Ray's own.
+LOCAL = "local"
 
 
 class RayExecutor(concurrent.futures.Executor):
@@ -38,7 +39,7 @@ class RayExecutor(concurrent.futures.Executor):
     def __init__(self, address: str, *, cpus_per_task: float = 1.0) -> None:
         address = address.strip()
         if not address:
-            raise ConfigError("--ray needs an address: auto, local, HOST:PORT or ray://HOST:PORT")
+            raise ConfigError(NO_ADDRESS)
         self.address = address
         self._task = ray.remote(num_cpus=cpus_per_task)(_run_pickled)
         self._connected_here = not ray.is_initialized()
@@ -52,9 +53,11 @@ class RayExecutor(concurrent.futures.Executor):
 
         def unpickle(done: concurrent.futures.Future) -> None:
             try:
-                outcome.set_result(pickle.loads(done.result()))
-            except BaseException as exc:  # noqa: BLE001 - handed to the caller through the future
+                failed, value = pickle.loads(done.result())
+            except BaseException as exc:  # noqa: BLE001 - Ray's own failure (a lost node past its retries)
                 outcome.set_exception(exc)
+                return
+            (outcome.set_exception if failed else outcome.set_result)(value)
 
         pickled.add_done_callback(unpickle)
         return outcome
@@ -64,14 +67,16 @@ class RayExecutor(concurrent.futures.Executor):
             ray.shutdown()
         self._connected_here = False
 
-    def describe(self) -> str:
-        return f"Ray cluster at {self.address} ({self.width} CPUs)"
-
 
 def _run_pickled(call: bytes) -> bytes:
-    """The task: unpickle ``(fn, args, kwargs)``, call it, pickle what it returns."""
+    """The task: unpickle ``(fn, args, kwargs)``, call it, and pickle ``(failed, result or the
+    exception it raised)``, so that the caller sees the unit's own exception, as from a process
+    pool (a :class:`~server.kernel.errors.ConfigError` stays a one-line CLI error)."""
     fn, args, kwargs = pickle.loads(call)
-    return ray.cloudpickle.dumps(fn(*args, **kwargs))
+    try:
+        return ray.cloudpickle.dumps((False, fn(*args, **kwargs)))
+    except Exception as exc:  # noqa: BLE001 - handed to the caller through its future
+        return ray.cloudpickle.dumps((True, exc))
 
 
 def _connect(address: str) -> None:
@@ -85,4 +90,4 @@ def _connect(address: str) -> None:
         raise ConfigError(f"cannot join the Ray cluster at {address!r}: {exc}") from None
 
 
-__all__ = ["AUTO", "LOCAL", "RayExecutor"]
+__all__ = ["LOCAL", "RayExecutor"]
