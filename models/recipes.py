@@ -28,7 +28,6 @@ import json
 import multiprocessing
 import platform
 import shutil
-import sys
 import tempfile
 import time
 from pathlib import Path
