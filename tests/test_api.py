@@ -67,6 +67,11 @@ def create_demo(client: TestClient, headers) -> dict:
     return response.json()
 
 
+def add_member(client: TestClient, owner_headers, username: str, role: str, study: str = "demo") -> None:
+    response = client.put(f"/api/studies/{study}/members/{username}", json={"role": role}, headers=owner_headers)
+    assert response.status_code == 200, response.text
+
+
 def token_of(link: str) -> str:
     return link.rsplit("/p/", 1)[1]
 
@@ -242,6 +247,7 @@ def test_roles(api):
     assert refused.status_code == 403
     assert refused.json()["detail"] == "role 'analyst' may not do this; needs one of: admin, experimenter"
     create_demo(api, experimenter)
+    add_member(api, experimenter, "analyst", "analyst")
     assert api.get("/api/studies", headers=analyst).status_code == 200
     assert api.post("/api/studies/demo/participants", json={"n": 1}, headers=analyst).status_code == 403
     assert api.post("/api/users", json={"username": "newbie", "role": "analyst", "password": PASSWORD},
@@ -373,8 +379,9 @@ def test_export_route_returns_a_zip_and_is_audited(api):
     import io
     import zipfile
 
-    headers = login(api, "analyst")
-    create_demo(api, login(api, "experimenter"))
+    headers, owner = login(api, "analyst"), login(api, "experimenter")
+    create_demo(api, owner)
+    add_member(api, owner, "analyst", "analyst")
     response = api.post("/api/studies/demo/export", headers=headers)
     assert response.status_code == 200 and response.headers["content-type"] == "application/zip"
     names = zipfile.ZipFile(io.BytesIO(response.content)).namelist()

@@ -51,7 +51,7 @@ def test_migrations_match_the_models(engine):
 
 
 def test_upgrade_is_idempotent(migrated_url):
-    assert upgrade(migrated_url) == "0004"
+    assert upgrade(migrated_url) == "0005"
 
 
 def test_sqlite_pragmas(sqlite_url):

@@ -67,7 +67,7 @@ def test_the_migration_adds_the_flag_and_keeps_every_participant(sqlite_url, dem
                 " '{}', 'enrolled', 0, '2026-12-16 10:00:00')"
             ), {"study": study.id, "version": version_id, "code": code, "slot": int(code[-1])})
         db.commit()
-    assert upgrade(engine=engine) == "0004"
+    assert upgrade(engine=engine, revision="0004") == "0004"
     with make_session_factory(engine)() as db:
         rows = db.execute(select(Participant.code, Participant.test_run).order_by(Participant.code)).all()
     assert [tuple(r) for r in rows] == [("P0001", False), ("P0002", False)]

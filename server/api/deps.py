@@ -8,6 +8,10 @@
   pages and sockets, which answer a missing login with a redirect instead.
 * ``AdminUser``, ``ExperimenterUser`` (admin or experimenter), ``ReaderUser`` (any role): 403 for
   other roles.
+* ``StudyReader``, ``StudyRunner``, ``StudyOwner``: the :class:`StudyAccess` (account and study) of
+  a route under ``/api/studies/{study_ref}``, for a member whose role in the study may read it, run
+  it, or manage its members (:mod:`server.services.membership`; admins pass). A non-member gets the
+  404 of a study that does not exist, a member with too small a role 403.
 * ``ParticipantDep``: the participant whose link token is in the path; 404 for anything else, so a
   token reaches only its own participant's routes.
 """
@@ -15,6 +19,7 @@
 from __future__ import annotations
 
 from collections.abc import Callable, Iterator
+from dataclasses import dataclass
 from typing import Annotated
 
 from fastapi import Cookie, Depends, HTTPException, Path, Request, status
@@ -24,10 +29,10 @@ from starlette.requests import HTTPConnection
 
 from server.core.config import Settings
 from server.security import same_origin
-from server.services import accounts
+from server.services import accounts, membership, studies
 from server.services.enrolment import participant_by_token
-from server.services.errors import AuthenticationError
-from server.storage.tables import Participant, User
+from server.services.errors import AuthenticationError, NotFoundError
+from server.storage.tables import Participant, Study, User
 
 
 def get_settings(request: Request) -> Settings:
@@ -120,6 +125,33 @@ def require_roles(*roles: str) -> Callable[[User], User]:
 AdminUser = Annotated[User, Depends(require_roles("admin"))]
 ExperimenterUser = Annotated[User, Depends(require_roles("admin", "experimenter"))]
 ReaderUser = Annotated[User, Depends(require_roles("admin", "experimenter", "analyst"))]
+
+
+@dataclass(frozen=True)
+class StudyAccess:
+    """Who asks about which study (the account passed the membership check)."""
+
+    user: User
+    study: Study
+
+
+def study_member(*roles: str) -> Callable[..., StudyAccess]:
+    """A dependency that resolves the ``study_ref`` path parameter (an id or a name) and admits an
+    account that is a member of that study with one of ``roles`` (see :mod:`server.services.membership`)."""
+
+    def check(study_ref: Annotated[str, Path(max_length=64)], user: ReaderUser, db: SessionDep) -> StudyAccess:
+        try:
+            study = studies.get_study(db, study_ref)
+        except NotFoundError:  # its message lists the known studies; a non-admin learns none
+            study = None
+        return StudyAccess(user, membership.check(db, user, study, roles, ref=study_ref))
+
+    return check
+
+
+StudyReader = Annotated[StudyAccess, Depends(study_member(*membership.READ_ROLES))]
+StudyRunner = Annotated[StudyAccess, Depends(study_member(*membership.RUN_ROLES))]
+StudyOwner = Annotated[StudyAccess, Depends(study_member(*membership.MANAGE_ROLES))]
 
 
 def get_participant(db: SessionDep, token: Annotated[str, Path(min_length=16, max_length=128)]) -> Participant:

@@ -9,6 +9,7 @@ from typing import Annotated, Any, Literal
 from pydantic import BaseModel, ConfigDict, Field, StringConstraints
 
 Role = Literal["admin", "experimenter", "analyst"]
+MemberRole = Literal["owner", "experimenter", "analyst"]
 EnrolmentState = Literal["open", "paused", "closed"]
 IdempotencyKey = Annotated[str, StringConstraints(pattern=r"^[A-Za-z0-9_.:-]{8,56}$")]
 
@@ -77,6 +78,18 @@ class StudyUpdate(Body):
 class ProtocolUpdate(Body):
     protocol_yaml: Annotated[str, StringConstraints(min_length=1, max_length=500_000)]
     check_files: bool = True
+
+
+class MemberSet(Body):
+    """Add an account to a study, or change its role there."""
+
+    role: MemberRole
+
+
+class MemberPublic(Public):
+    username: str
+    role: MemberRole
+    added_at: dt.datetime
 
 
 class CohortPublic(Public):

@@ -1,4 +1,4 @@
-"""Study subcommands: ``protocol validate|schema``, ``study create|list|show|enrolment``, ``enroll``,
+"""Study subcommands: ``protocol validate|schema``, ``study create|list|show|enrolment|member``, ``enroll``,
 ``export``, ``db upgrade|grant-app-role`` and ``user create|password``.
 
 Every command that touches a database takes ``--db URL`` (default: ``TELEOP_DATABASE_URL``, else the
@@ -65,13 +65,16 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="create a study from a protocol file",
         description=(
             "Validate a protocol file and create a study from it (protocol version 1). Checkpoints must "
-            "exist unless --no-check-files. Prints the new study's id."
+            "exist unless --no-check-files. --owner names the account that owns it (manages its members); "
+            "without one only admins reach the study until an owner is added with study member add. "
+            "Prints the new study's id."
         ),
     )
     p.add_argument("file", metavar="FILE", help="protocol YAML file")
     _add_db(p)
     p.add_argument("--seed", type=int, default=None, help="counterbalancing seed (default: the protocol's, else random)")
     p.add_argument("--name", default=None, help="study name (default: the protocol's name)")
+    p.add_argument("--owner", metavar="USERNAME", default=None, help="the experimenter or admin account that owns the study")
     p.add_argument("--no-check-files", action="store_true", help="do not require checkpoint files to exist")
     p.add_argument("--checkpoint-dir", default=None, help="where relative checkpoints live (default: the checkpoints shipped in the package, or TELEOP_CHECKPOINT_DIR)")
     p.add_argument("--json", action="store_true", help='print {"study_id": ...} as JSON')
@@ -101,6 +104,33 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("state", choices=["open", "paused", "closed"], help="new enrolment state")
     _add_db(p)
     p.set_defaults(func=cmd_study_enrolment)
+
+    p = study_sub.add_parser(
+        "member",
+        help="list, add or remove a study's members",
+        description=(
+            "Who may reach a study: owners (manage its members, and run it), experimenters (run it: "
+            "enrolment, protocol versions, participants, live sessions, export) and analysts (read it "
+            "and export). Admins reach every study. Every change is in the audit log."
+        ),
+    )
+    member_sub = p.add_subparsers(dest="member_command", metavar="ACTION", required=True)
+    for action, text in (
+        ("add", "Add an account to the study, or change its role there."),
+        ("remove", "Remove an account from the study (not its last owner)."),
+        ("list", "List the study's members and their roles."),
+    ):
+        m = member_sub.add_parser(action, help=text.split(",")[0].rstrip(".").lower(), description=text)
+        m.add_argument("study", metavar="STUDY", help="study id or name")
+        if action != "list":
+            m.add_argument("username", metavar="USERNAME", help="the account")
+        if action == "add":
+            m.add_argument("--role", required=True, choices=["owner", "experimenter", "analyst"],
+                           help="its role in the study")
+        if action == "list":
+            m.add_argument("--json", action="store_true", help="print JSON")
+        _add_db(m)
+        m.set_defaults(func=cmd_study_member)
 
     # enroll
     p = subparsers.add_parser(
@@ -313,18 +343,23 @@ def cmd_protocol_schema(args: argparse.Namespace) -> int:
 
 def cmd_study_create(args: argparse.Namespace) -> int:
     from server.protocols import load_protocol
-    from server.services import audit, studies
+    from server.services import accounts, audit, studies
 
     settings = _settings(args)
     checkpoint_dir = None if args.no_check_files else settings.checkpoint_dir
     protocol, source = load_protocol(args.file, checkpoint_dir=checkpoint_dir)
     with _Database(settings.resolved_database_url) as db:
-        study = studies.create_study(db, protocol, source, actor=audit.cli_actor(), seed=args.seed, name=args.name)
+        owner = accounts.get_user(db, args.owner) if args.owner is not None else None
+        study = studies.create_study(db, protocol, source, actor=audit.cli_actor(), seed=args.seed, name=args.name,
+                                     owner=owner)
         payload = {"study_id": study.id, "name": study.name, "seed": study.seed, "protocol_version": 1}
     if args.json:
         _print_json(payload)
     else:
         print(f"created study {payload['study_id']} {payload['name']!r} (seed {payload['seed']}, protocol version 1)")
+        if args.owner is None:
+            print(f"  no owner: only admins reach it; add one with: teleop-study study member add {payload['name']} "
+                  "USERNAME --role owner")
     return 0
 
 
@@ -395,6 +430,28 @@ def cmd_study_enrolment(args: argparse.Namespace) -> int:
     with _Database(_settings(args).resolved_database_url) as db:
         study = studies.set_enrolment(db, studies.get_study(db, args.study), args.state, actor=audit.cli_actor())
         print(f"study {study.name!r}: enrolment {study.enrolment}")
+    return 0
+
+
+def cmd_study_member(args: argparse.Namespace) -> int:
+    from server.services import audit, membership, studies
+
+    with _Database(_settings(args).resolved_database_url) as db:
+        study = studies.get_study(db, args.study)
+        if args.member_command == "add":
+            member = membership.set_member(db, study, username=args.username, role=args.role, actor=audit.cli_actor())
+            print(f"{args.username!r} is {member.role} of study {study.name!r}")
+        elif args.member_command == "remove":
+            membership.remove_member(db, study, username=args.username, actor=audit.cli_actor())
+            print(f"{args.username!r} is no longer a member of study {study.name!r}")
+        else:
+            rows = [{"username": m.user.username, "role": m.role} for m in membership.members(db, study)]
+            if args.json:
+                _print_json(rows)
+            for row in [] if args.json else rows:
+                print(f"{row['username']:<32} {row['role']}")
+            if not rows and not args.json:
+                print(f"study {study.name!r} has no members (only admins reach it)")
     return 0
 
 

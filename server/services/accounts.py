@@ -63,7 +63,7 @@ def set_password(db: Session, *, username: str, password: str, actor: str) -> Us
     """Replace an account's password and revoke its login tokens (audited)."""
     password_hash = hash_password(password)
     with committing(db):
-        user = _account(db, username)
+        user = get_user(db, username)
         user.password_hash = password_hash
         revoked = _revoke_all(db, user)
         audit.record(db, actor=actor, action="user.password", username=username, tokens_revoked=revoked)
@@ -74,7 +74,7 @@ def set_active(db: Session, *, username: str, active: bool, actor: str) -> User:
     """Disable an account (its login tokens are revoked and it can no longer log in) or enable it
     again (audited either way)."""
     with committing(db):
-        user = _account(db, username)
+        user = get_user(db, username)
         user.is_active = active
         revoked = 0 if active else _revoke_all(db, user)
         audit.record(
@@ -88,12 +88,13 @@ def revoke_tokens(db: Session, *, username: str, actor: str) -> int:
     """Log an account out everywhere: every login token it holds stops working (audited). Returns
     how many were revoked."""
     with committing(db):
-        revoked = _revoke_all(db, _account(db, username))
+        revoked = _revoke_all(db, get_user(db, username))
         audit.record(db, actor=actor, action="user.revoke_tokens", username=username, tokens_revoked=revoked)
     return revoked
 
 
-def _account(db: Session, username: str) -> User:
+def get_user(db: Session, username: str) -> User:
+    """An account by username; NotFoundError names it when there is none."""
     user = db.scalar(select(User).where(User.username == username))
     if user is None:
         raise NotFoundError(f"no user {username!r}")

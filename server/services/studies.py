@@ -16,7 +16,7 @@ from server.protocols.plan import design_factors
 from server.services import audit
 from server.services._tx import committing
 from server.services.errors import ConflictError, NotFoundError
-from server.storage.tables import MAX_ROW_ID, Participant, ProtocolVersion, Study
+from server.storage.tables import MAX_ROW_ID, Participant, ProtocolVersion, Study, StudyMember, User
 
 EnrolmentState = Literal["open", "paused", "closed"]
 
@@ -29,6 +29,7 @@ def create_study(
     actor: str,
     seed: int | None = None,
     name: str | None = None,
+    owner: User | None = None,
 ) -> Study:
     """Create a study from a validated protocol; its first protocol version stores ``source``.
 
@@ -38,6 +39,8 @@ def create_study(
         actor: Who asks, for the audit log.
         seed: Counterbalancing seed; defaults to the protocol's ``seed``, else a random one.
         name: Study name; defaults to the protocol's ``name``.
+        owner: The account that becomes the study's owner (:mod:`server.services.membership`);
+            without one only admins reach the study until an owner is added.
     """
     name = name or protocol.name
     if seed is None:
@@ -51,9 +54,14 @@ def create_study(
         db.add(study)
         db.flush()
         version = _add_version(db, study, protocol, source, actor, 1)
+        if owner is not None:
+            if owner.role == "analyst":
+                raise ConflictError(f"{owner.username!r} has an analyst account and cannot own a study")
+            db.add(StudyMember(study_id=study.id, user_id=owner.id, role="owner"))
         audit.record(
             db, actor=actor, action="study.create", study_id=study.id,
             name=name, seed=seed, protocol_version=1, protocol_sha256=version.sha256,
+            owner=owner.username if owner is not None else None,
         )
     return study
 

@@ -5,6 +5,8 @@ Tables:
 
 * ``users``, ``auth_tokens``: experimenter, analyst and admin accounts and their login tokens (hashed).
 * ``studies``, ``protocol_versions``: a study and every protocol snapshot it has had.
+* ``study_members``: who may reach a study and with which role there (owner, experimenter,
+  analyst; see :mod:`server.services.membership`). Global admins reach every study.
 * ``participants``: one per enrolment: pseudonymous code, hashed link token, cohort, slot, sequence and
   the stored plan. ``participant_identities`` keeps identifying data (an email, a panel id) apart,
   and is never exported.
@@ -56,6 +58,7 @@ NAMING_CONVENTION = {
 }
 
 ROLES = ("admin", "experimenter", "analyst")
+MEMBER_ROLES = ("owner", "experimenter", "analyst")
 ENROLMENT_STATES = ("open", "paused", "closed")
 PARTICIPANT_STATES = ("enrolled", "active", "completed", "withdrawn")
 TRIAL_STATES = ("running", "completed", "interrupted")
@@ -133,6 +136,24 @@ class Study(Base):
     versions: Mapped[list[ProtocolVersion]] = relationship(
         back_populates="study", order_by="ProtocolVersion.version"
     )
+
+
+class StudyMember(Base):
+    """An account's role in one study (owner, experimenter or analyst)."""
+
+    __tablename__ = "study_members"
+    __table_args__ = (
+        UniqueConstraint("study_id", "user_id"),
+        CheckConstraint(_in("role", MEMBER_ROLES), name="role"),
+    )
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    study_id: Mapped[int] = mapped_column(ForeignKey("studies.id", ondelete="CASCADE"), index=True)
+    user_id: Mapped[int] = mapped_column(ForeignKey("users.id", ondelete="CASCADE"), index=True)
+    role: Mapped[str] = mapped_column(String(16))
+    added_at: Mapped[dt.datetime] = mapped_column(Timestamp, default=utcnow)
+
+    user: Mapped[User] = relationship()
 
 
 class ProtocolVersion(Base):

@@ -4,12 +4,23 @@ from __future__ import annotations
 
 import shutil
 
-from fastapi import APIRouter, BackgroundTasks, status
+from typing import Annotated
+
+from fastapi import APIRouter, BackgroundTasks, Path, Response, status
 from fastapi.responses import FileResponse
 from sqlalchemy import select
 from sqlalchemy.orm import Session
 
-from server.api.deps import ExperimenterUser, ReaderUser, SessionDep, SettingsDep, actor_of
+from server.api.deps import (
+    ExperimenterUser,
+    ReaderUser,
+    SessionDep,
+    SettingsDep,
+    StudyOwner,
+    StudyReader,
+    StudyRunner,
+    actor_of,
+)
 from server.api.schemas import (
     AuditEntryPublic,
     BlindingEntryPublic,
@@ -17,6 +28,8 @@ from server.api.schemas import (
     EnrolmentCreate,
     EnrolmentPublic,
     LinkPublic,
+    MemberPublic,
+    MemberSet,
     ParticipantPublic,
     ProtocolUpdate,
     ProtocolVersionPublic,
@@ -27,7 +40,7 @@ from server.api.schemas import (
 )
 from server.core.config import Settings
 from server.protocols import CohortCount, cohort_sequence_count, parse_protocol
-from server.services import audit, enrolment, runs, studies
+from server.services import audit, enrolment, membership, runs, studies
 from server.services.export import export_zip
 from server.storage.tables import Participant, Study
 
@@ -56,21 +69,25 @@ def _parse(settings: Settings, text: str, check_files: bool):
 
 @router.get("", response_model=list[StudyPublic])
 def list_studies(user: ReaderUser, db: SessionDep) -> list[StudyPublic]:
-    return [StudyPublic(**_public(db, s)) for s in studies.list_studies(db)]
+    """The studies the account is a member of (every study for an admin)."""
+    return [StudyPublic(**_public(db, s)) for s in membership.visible_studies(db, user)]
 
 
 @router.post("", response_model=StudyPublic, status_code=status.HTTP_201_CREATED)
 def create_study(body: StudyCreate, user: ExperimenterUser, db: SessionDep, settings: SettingsDep) -> StudyPublic:
-    """Create a study from protocol YAML (validated as ``teleop-study protocol validate`` does)."""
+    """Create a study from protocol YAML (validated as ``teleop-study protocol validate`` does);
+    the account that creates it becomes its owner."""
     protocol = _parse(settings, body.protocol_yaml, body.check_files)
-    study = studies.create_study(db, protocol, body.protocol_yaml, actor=actor_of(user), seed=body.seed, name=body.name)
+    study = studies.create_study(
+        db, protocol, body.protocol_yaml, actor=actor_of(user), seed=body.seed, name=body.name, owner=user
+    )
     return StudyPublic(**_public(db, study))
 
 
 @router.get("/{study_ref}", response_model=StudyDetail)
-def get_study(study_ref: str, user: ReaderUser, db: SessionDep) -> StudyDetail:
+def get_study(access: StudyReader, db: SessionDep) -> StudyDetail:
     """A study by id or name, with its cohorts' allocation counts."""
-    study = studies.get_study(db, study_ref)
+    study = access.study
     protocol = studies.version_protocol(studies.latest_version(db, study))
     counts = enrolment.cohort_counts(db, study)
     none = CohortCount()
@@ -86,49 +103,49 @@ def get_study(study_ref: str, user: ReaderUser, db: SessionDep) -> StudyDetail:
 
 
 @router.patch("/{study_ref}", response_model=StudyPublic)
-def update_study(study_ref: str, body: StudyUpdate, user: ExperimenterUser, db: SessionDep) -> StudyPublic:
+def update_study(body: StudyUpdate, access: StudyRunner, db: SessionDep) -> StudyPublic:
     """Open, pause or close enrolment (closing is final)."""
-    study = studies.set_enrolment(db, studies.get_study(db, study_ref), body.enrolment, actor=actor_of(user))
+    study = studies.set_enrolment(db, access.study, body.enrolment, actor=actor_of(access.user))
     return StudyPublic(**_public(db, study))
 
 
 @router.get("/{study_ref}/protocol", response_model=ProtocolVersionPublic)
-def get_protocol(study_ref: str, user: ReaderUser, db: SessionDep) -> ProtocolVersionPublic:
-    return ProtocolVersionPublic.model_validate(studies.latest_version(db, studies.get_study(db, study_ref)))
+def get_protocol(access: StudyReader, db: SessionDep) -> ProtocolVersionPublic:
+    return ProtocolVersionPublic.model_validate(studies.latest_version(db, access.study))
 
 
 @router.put("/{study_ref}/protocol", response_model=ProtocolVersionPublic)
 def put_protocol(
-    study_ref: str, body: ProtocolUpdate, user: ExperimenterUser, db: SessionDep, settings: SettingsDep
+    body: ProtocolUpdate, access: StudyRunner, db: SessionDep, settings: SettingsDep
 ) -> ProtocolVersionPublic:
     """Store a new protocol version; participants enrolled earlier keep their plan."""
-    study = studies.get_study(db, study_ref)
+    study = access.study
     protocol = _parse(settings, body.protocol_yaml, body.check_files)
-    version = studies.update_protocol(db, study, protocol, body.protocol_yaml, actor=actor_of(user))
+    version = studies.update_protocol(db, study, protocol, body.protocol_yaml, actor=actor_of(access.user))
     return ProtocolVersionPublic.model_validate(version)
 
 
 @router.get("/{study_ref}/blinding", response_model=list[BlindingEntryPublic])
-def get_blinding(study_ref: str, user: ReaderUser, db: SessionDep) -> list[BlindingEntryPublic]:
+def get_blinding(access: StudyReader, db: SessionDep) -> list[BlindingEntryPublic]:
     """The label-to-map key (for experimenters and analysts; participants see labels only)."""
-    protocol = studies.version_protocol(studies.latest_version(db, studies.get_study(db, study_ref)))
+    protocol = studies.version_protocol(studies.latest_version(db, access.study))
     return [BlindingEntryPublic.model_validate(entry) for entry in studies.blinding_key(protocol)]
 
 
 @router.post("/{study_ref}/participants", response_model=list[EnrolmentPublic], status_code=status.HTTP_201_CREATED)
 def enroll(
-    study_ref: str, body: EnrolmentCreate, user: ExperimenterUser, db: SessionDep, settings: SettingsDep
+    body: EnrolmentCreate, access: StudyRunner, db: SessionDep, settings: SettingsDep
 ) -> list[EnrolmentPublic]:
     """Enrol N participants; the response is the only place their links appear."""
-    study = studies.get_study(db, study_ref)
-    created = enrolment.enroll(db, study, body.n, actor=actor_of(user), base_url=settings.base_url, site=body.site)
+    study = access.study
+    created = enrolment.enroll(db, study, body.n, actor=actor_of(access.user), base_url=settings.base_url, site=body.site)
     return [EnrolmentPublic(participant=e.participant, link=e.link, cohort=e.cohort, sequence=e.sequence) for e in created]
 
 
 @router.get("/{study_ref}/participants", response_model=list[ParticipantPublic])
-def list_participants(study_ref: str, user: ReaderUser, db: SessionDep) -> list[ParticipantPublic]:
+def list_participants(access: StudyReader, db: SessionDep) -> list[ParticipantPublic]:
     """Every participant with their progress through the plan."""
-    study = studies.get_study(db, study_ref)
+    study = access.study
     rows = db.scalars(select(Participant).where(Participant.study_id == study.id).order_by(Participant.code))
     return [_participant_public(db, p) for p in rows]
 
@@ -144,25 +161,25 @@ def _participant_public(db: Session, participant: Participant) -> ParticipantPub
 
 
 @router.post("/{study_ref}/participants/{code}/withdraw", response_model=ParticipantPublic)
-def withdraw(study_ref: str, code: str, user: ExperimenterUser, db: SessionDep) -> ParticipantPublic:
+def withdraw(code: str, access: StudyRunner, db: SessionDep) -> ParticipantPublic:
     """Withdraw a participant: their link stops accepting results and exports leave them out."""
-    study = studies.get_study(db, study_ref)
-    participant = enrolment.withdraw(db, enrolment.get_participant(db, study, code), actor=actor_of(user))
+    study = access.study
+    participant = enrolment.withdraw(db, enrolment.get_participant(db, study, code), actor=actor_of(access.user))
     return _participant_public(db, participant)
 
 
 @router.post("/{study_ref}/participants/{code}/link", response_model=LinkPublic)
-def reissue_link(study_ref: str, code: str, user: ExperimenterUser, db: SessionDep, settings: SettingsDep) -> LinkPublic:
+def reissue_link(code: str, access: StudyRunner, db: SessionDep, settings: SettingsDep) -> LinkPublic:
     """Issue a new link for a participant; the old one stops working."""
-    study = studies.get_study(db, study_ref)
+    study = access.study
     participant = enrolment.get_participant(db, study, code)
-    link = enrolment.reissue_link(db, participant, actor=actor_of(user), base_url=settings.base_url)
+    link = enrolment.reissue_link(db, participant, actor=actor_of(access.user), base_url=settings.base_url)
     return LinkPublic(participant=participant.code, link=link)
 
 
 @router.get("/{study_ref}/audit", response_model=list[AuditEntryPublic])
-def get_audit(study_ref: str, user: ExperimenterUser, db: SessionDep) -> list[AuditEntryPublic]:
-    study = studies.get_study(db, study_ref)
+def get_audit(access: StudyRunner, db: SessionDep) -> list[AuditEntryPublic]:
+    study = access.study
     return [AuditEntryPublic.model_validate(e) for e in audit.entries(db, study_id=study.id)]
 
 
@@ -172,11 +189,38 @@ def get_audit(study_ref: str, user: ExperimenterUser, db: SessionDep) -> list[Au
     responses={200: {"content": {"application/zip": {}}, "description": "the export directory, zipped"}},
 )
 def export(
-    study_ref: str, user: ReaderUser, db: SessionDep, background: BackgroundTasks, include_test_runs: bool = False
+    access: StudyReader, db: SessionDep, background: BackgroundTasks, include_test_runs: bool = False
 ) -> FileResponse:
     """The de-identified export (trials.csv, surveys.csv, ticks.parquet, README, ...) as a zip;
     the experimenters' test runs only with ``include_test_runs=true``."""
-    study = studies.get_study(db, study_ref)
-    archive = export_zip(db, study, actor=actor_of(user), include_test_runs=include_test_runs)
+    study = access.study
+    archive = export_zip(db, study, actor=actor_of(access.user), include_test_runs=include_test_runs)
     background.add_task(shutil.rmtree, archive.parent, ignore_errors=True)
     return FileResponse(archive, media_type="application/zip", filename=archive.name)
+
+
+@router.get("/{study_ref}/members", response_model=list[MemberPublic])
+def list_members(access: StudyReader, db: SessionDep) -> list[MemberPublic]:
+    """Who may reach the study, and their role in it (owners first)."""
+    return [_member_public(m) for m in membership.members(db, access.study)]
+
+
+Username = Annotated[str, Path(max_length=64)]
+
+
+@router.put("/{study_ref}/members/{username}", response_model=MemberPublic)
+def set_member(username: Username, body: MemberSet, access: StudyOwner, db: SessionDep) -> MemberPublic:
+    """Add an account to the study or change its role there (owners and admins; audited)."""
+    member = membership.set_member(db, access.study, username=username, role=body.role, actor=actor_of(access.user))
+    return _member_public(member)
+
+
+@router.delete("/{study_ref}/members/{username}", status_code=status.HTTP_204_NO_CONTENT)
+def remove_member(username: Username, access: StudyOwner, db: SessionDep) -> Response:
+    """Remove an account from the study; the last owner cannot be removed (audited)."""
+    membership.remove_member(db, access.study, username=username, actor=actor_of(access.user))
+    return Response(status_code=status.HTTP_204_NO_CONTENT)
+
+
+def _member_public(member) -> MemberPublic:
+    return MemberPublic(username=member.user.username, role=member.role, added_at=member.added_at)

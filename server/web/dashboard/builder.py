@@ -32,6 +32,7 @@ from server.protocols.preview import preview
 from server.services import studies
 from server.services.checkpoints import CheckpointInfo, catalog, fitting
 from server.services.errors import ConflictError
+from server.api.deps import actor_of
 from server.web.dashboard.access import TITLE, control_page_user, control_user, page, runtime_of, study_access
 from server.web.rendering import RowId, read_form, render
 
@@ -83,7 +84,8 @@ def _builder_action(request: Request, user, edited: Edited) -> Response:
     if edited.action == "create" and diagnosis.valid and edited.seed_problem is None:
         with runtime.session_factory() as db:
             try:
-                study = studies.create_study(db, diagnosis.protocol, edited.text, actor=f"user:{user.username}", seed=seed)
+                study = studies.create_study(db, diagnosis.protocol, edited.text, actor=actor_of(user), seed=seed,
+                                             owner=user)
             except ConflictError as exc:
                 context = _editor(request, edited.text, diagnosis, seed, message=f"Not created: {exc}", with_preview=True)
                 return page("dash_builder.html", user, status_code=409, **context)
@@ -99,7 +101,7 @@ def version_page(study_id: RowId, request: Request) -> Response:
     if refused is not None:
         return refused
     with runtime_of(request).session_factory() as db:
-        _user, study, refused = study_access(request, db, study_id)
+        _user, study, refused = study_access(request, db, study_id, need="run")
         if refused is not None:
             return refused
         current = studies.latest_version(db, study)

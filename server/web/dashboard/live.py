@@ -14,8 +14,8 @@ from server.live.proxy import relay_viewer
 from server.live.trial import LiveSessionError
 from server.services.enrolment import plan_of
 from server.web.dashboard.access import (
-    CONTROL_ROLES,
     audit_live_action,
+    may_run,
     page,
     participant_access,
     runtime_of,
@@ -40,9 +40,10 @@ def live_page(participant_id: RowId, request: Request) -> Response:
         if refused is not None:
             return refused
         code, study_name, simulated = participant.code, participant.study.name, bool(participant.simulated)
+        can_control = may_run(db, user, participant.study)
     return page("dash_live.html", user, participant_id=participant_id, code=code, study=study_name,
                 simulated=simulated,
-                can_control=user.role in CONTROL_ROLES,
+                can_control=can_control,
                 viewer_url=f"/dashboard/live/{participant_id}/viewer/?hideViserLogo",
                 status_url=f"/dashboard/live/{participant_id}/status")
 

@@ -8,12 +8,12 @@ from typing import Any
 from fastapi import APIRouter, Request
 from fastapi.responses import JSONResponse, Response
 
-from server.services import runs, studies
+from server.services import membership, runs
 from server.services.enrolment import plan_of
-from server.storage.tables import Participant
+from server.storage.tables import MEMBER_ROLES, Participant, User
 from server.web.dashboard.access import (
-    CONTROL_ROLES,
     login_redirect,
+    may_run,
     page,
     runtime_of,
     study_access,
@@ -26,7 +26,9 @@ from server.web.runtime import WebRuntime
 router = APIRouter(prefix="/dashboard", include_in_schema=False)
 
 
-def _live_rows(runtime: WebRuntime, db) -> list[dict[str, Any]]:
+def _live_rows(runtime: WebRuntime, db, user: User) -> list[dict[str, Any]]:
+    """The running sessions of the studies ``user`` is a member of."""
+    visible = {study.id for study in membership.visible_studies(db, user)}
     rows = []
     for participant_id in list(runtime.bindings):
         binding = runtime.binding(participant_id)  # None once the session is gone
@@ -34,7 +36,7 @@ def _live_rows(runtime: WebRuntime, db) -> list[dict[str, Any]]:
             continue
         snapshot = binding.session.snapshot()
         participant = db.get(Participant, participant_id)
-        if participant is None:
+        if participant is None or participant.study_id not in visible:
             continue
         spec = binding.session.spec
         rows.append({
@@ -61,7 +63,7 @@ def overview(request: Request) -> Response:
     runtime = runtime_of(request)
     with runtime.session_factory() as db:
         rows = []
-        for study in studies.list_studies(db):
+        for study in membership.visible_studies(db, user):
             participants = list(db.query(Participant).filter(Participant.study_id == study.id,
                                                              Participant.test_run.is_(False)))
             rows.append({
@@ -70,22 +72,23 @@ def overview(request: Request) -> Response:
                 "completed": sum(1 for p in participants if p.status == "completed"),
                 "active": sum(1 for p in participants if p.status == "active"),
             })
-        sessions = _sessions(runtime, db)
+        sessions = _sessions(runtime, db, user)
     return page("dash_overview.html", user, studies=rows, **sessions)
 
 
-def _sessions(runtime: WebRuntime, db) -> dict[str, Any]:
-    return {"live": _live_rows(runtime, db), "capacity": runtime.manager.max_sessions, "in_use": len(runtime.manager)}
+def _sessions(runtime: WebRuntime, db, user: User) -> dict[str, Any]:
+    return {"live": _live_rows(runtime, db, user), "capacity": runtime.manager.max_sessions, "in_use": len(runtime.manager)}
 
 
 @router.get("/sessions")
 def sessions_monitor(request: Request) -> Response:
     """The live sessions table alone: the overview's monitor reloads it every few seconds."""
-    if user_of(request) is None:
+    user = user_of(request)
+    if user is None:
         return JSONResponse({"detail": "log in first"}, status_code=401)
     runtime = runtime_of(request)
     with runtime.session_factory() as db:
-        return render("dash_sessions.html", **_sessions(runtime, db))
+        return render("dash_sessions.html", **_sessions(runtime, db, user))
 
 
 @router.get("/studies/{study_id}")
@@ -111,7 +114,9 @@ def study_page(study_id: RowId, request: Request) -> Response:
                 "connected": bool(snapshot and snapshot.connected),
             })
         return page("dash_study.html", user, study=study, participants=participants,
-                    can_control=user.role in CONTROL_ROLES)
+                    can_control=may_run(db, user, study),
+                    can_manage=membership.may(db, user, study, membership.MANAGE_ROLES),
+                    members=membership.members(db, study), member_roles=MEMBER_ROLES)
 
 
 def _ago(moment: dt.datetime | None) -> str:
