@@ -15,7 +15,7 @@ from sqlalchemy import select
 from starlette.websockets import WebSocketDisconnect
 
 from server.live.input import encode_input
-from server.services import accounts
+from server.services import accounts, membership, studies
 from server.sim.demos import load_demos
 from server.storage.tables import AuditEntry, Trial
 from tests.test_web_participant import ORIGIN, PROTOCOL, pass_intro, participant_row, status_until
@@ -33,6 +33,9 @@ def dash(tmp_path_factory):
         with app.state.session_factory() as db:
             accounts.create_user(db, username="erin", role="experimenter", password=PASSWORD, actor="test")
             accounts.create_user(db, username="ana", role="analyst", password=PASSWORD, actor="test")
+            study = studies.get_study(db, 1)
+            for username, role in (("erin", "experimenter"), ("ana", "analyst")):
+                membership.set_member(db, study, username=username, role=role, actor="test")
         yield client, app, people
 
 

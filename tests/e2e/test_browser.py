@@ -327,12 +327,13 @@ def test_the_final_page_sends_the_participant_back_to_the_panel(site, page, shot
 
 
 def test_the_experimenter_watches_and_aborts_a_live_trial(site, page, shots):
-    from server.services import accounts
+    from server.services import accounts, membership, studies
 
     app, server, people = site
     person = people[5]
     with app.state.session_factory() as db:
         accounts.create_user(db, username="erin", role="experimenter", password="correct horse battery", actor="test")
+        membership.set_member(db, studies.get_study(db, 1), username="erin", role="experimenter", actor="test")
     complete_page_steps(server.url, person.token)
     participant_ws = drive_trial(server.url, person.token, seconds=0.2, finish=False)
     try:

@@ -35,7 +35,7 @@ LINK = re.compile(r"http://127\.0\.0\.1:\d+/p/[A-Za-z0-9_-]{32}")
 
 @pytest.fixture(scope="module")
 def site(tmp_path_factory):
-    from server.services import accounts
+    from server.services import accounts, membership, studies
 
     settings = make_settings(tmp_path_factory.mktemp("dash-e2e"), max_live_sessions=1)
     app = build_app(settings)
@@ -43,6 +43,7 @@ def site(tmp_path_factory):
         people = create_study(app, PROTOCOL, 4, server.url)
         with app.state.session_factory() as db:
             accounts.create_user(db, username="erin", role="experimenter", password=PASSWORD, actor="test")
+            membership.set_member(db, studies.get_study(db, 1), username="erin", role="experimenter", actor="test")
         yield app, server, people
 
 
