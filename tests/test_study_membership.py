@@ -317,16 +317,16 @@ def test_cli_owner_and_member_commands(sqlite_url, capsys):
     engine.dispose()
 
 
-def test_the_migration_backfills_existing_studies(sqlite_url):
+def test_the_migration_backfills_existing_studies(db_url):
     """At 0004 (roles global): a study created through the API by olive, which erin (experimenter) enrolled
     into and ana (analyst) exported; and a study created with the CLI (its lab unknown)."""
-    engine = make_engine(sqlite_url)
+    engine = make_engine(db_url)
     assert upgrade(engine=engine, revision="0004") == "0004"
     with engine.begin() as connection:
         for name, role in (("root", "admin"), ("olive", "experimenter"), ("erin", "experimenter"),
                            ("ana", "analyst"), ("nadia", "analyst")):
             connection.execute(text("INSERT INTO users (username, password_hash, role, is_active, created_at) "
-                                    "VALUES (:name, 'x', :role, 1, '2026-12-01')"), {"name": name, "role": role})
+                                    "VALUES (:name, 'x', :role, TRUE, '2026-12-01')"), {"name": name, "role": role})
         for name, creator in (("api_study", "user:olive"), ("cli_study", "cli:lab")):
             connection.execute(text("INSERT INTO studies (name, title, seed, enrolment, participant_count, created_at,"
                                     " created_by) VALUES (:name, 't', 1, 'open', 0, '2026-12-01', :creator)"),

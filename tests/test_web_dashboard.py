@@ -187,6 +187,13 @@ def test_simulated_participants_are_marked_in_the_live_views(dash):
         row = re.search(rf"<tr><td>{simulated.code}(.*?)</tr>", overview, re.S)
         assert row is not None and 'class="pill">simulated</span>' in row.group(1)
         assert "simulated</span>" in client.get(f"/dashboard/live/{simulated.id}").text
+        assert f"<tr><td>{simulated.code}" in client.get("/dashboard/sessions").text
+        # The live sessions of a study are not shown to an experimenter who is not its member.
+        with app.state.session_factory() as db:
+            accounts.create_user(db, username="xena", role="experimenter", password=PASSWORD, actor="test")
+        login(client, "xena")
+        for page in ("/dashboard", "/dashboard/sessions"):
+            assert f"<tr><td>{simulated.code}" not in client.get(page).text, page
     # A person is never marked.
     person = participant_row(app, people[0].token)
     assert "simulated</span>" not in client.get(f"/dashboard/live/{person.id}").text
