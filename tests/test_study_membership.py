@@ -242,10 +242,10 @@ def test_a_new_study_is_owned_by_its_creator_and_members_are_managed_and_audited
     assert client.get("/api/studies/erins_study", headers=erin).status_code == 404
     with app.state.session_factory() as db:
         study = studies.get_study(db, "erins_study")
-        actions = [(e.action, e.detail.get("username"), e.detail.get("role"))
+        actions = [(e.action, e.detail.get("username", e.detail.get("owner")), e.detail.get("role"))
                    for e in db.scalars(select(AuditEntry).where(AuditEntry.study_id == study.id))]
     assert actions == [
-        ("study.create", None, None), ("study.member_add", "nadia", "analyst"),
+        ("study.create", "erin", None), ("study.member_add", "nadia", "analyst"),
         ("study.member_add", "xavier", "owner"), ("study.member_remove", "erin", "owner"),
     ]
 
