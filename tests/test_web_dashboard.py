@@ -15,7 +15,7 @@ from sqlalchemy import select
 from starlette.websockets import WebSocketDisconnect
 
 from server.live.input import encode_input
-from server.services import accounts
+from server.services import accounts, membership, studies
 from server.sim.demos import load_demos
 from server.storage.tables import AuditEntry, Trial
 from tests.test_web_participant import ORIGIN, PROTOCOL, pass_intro, participant_row, status_until
@@ -33,6 +33,9 @@ def dash(tmp_path_factory):
         with app.state.session_factory() as db:
             accounts.create_user(db, username="erin", role="experimenter", password=PASSWORD, actor="test")
             accounts.create_user(db, username="ana", role="analyst", password=PASSWORD, actor="test")
+            study = studies.get_study(db, 1)
+            for username, role in (("erin", "experimenter"), ("ana", "analyst")):
+                membership.set_member(db, study, username=username, role=role, actor="test")
         yield client, app, people
 
 
@@ -184,6 +187,13 @@ def test_simulated_participants_are_marked_in_the_live_views(dash):
         row = re.search(rf"<tr><td>{simulated.code}(.*?)</tr>", overview, re.S)
         assert row is not None and 'class="pill">simulated</span>' in row.group(1)
         assert "simulated</span>" in client.get(f"/dashboard/live/{simulated.id}").text
+        assert f"<tr><td>{simulated.code}" in client.get("/dashboard/sessions").text
+        # The live sessions of a study are not shown to an experimenter who is not its member.
+        with app.state.session_factory() as db:
+            accounts.create_user(db, username="xena", role="experimenter", password=PASSWORD, actor="test")
+        login(client, "xena")
+        for page in ("/dashboard", "/dashboard/sessions"):
+            assert f"<tr><td>{simulated.code}" not in client.get(page).text, page
     # A person is never marked.
     person = participant_row(app, people[0].token)
     assert "simulated</span>" not in client.get(f"/dashboard/live/{person.id}").text
