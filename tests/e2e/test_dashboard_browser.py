@@ -21,7 +21,6 @@ from tests.e2e.support import ServerThread, build_app, create_study, free_port, 
 from tests.e2e.test_browser import (  # noqa: F401
     HIDE_VIEWER_SCRIPT,
     PROTOCOL,
-    browser,
     page,
     pytestmark,
     session_participant,
