@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import abc
 from dataclasses import dataclass, field
+from typing import Any
 
 import mujoco
 import numpy as np
@@ -182,6 +183,57 @@ def gripper_arm_info(
         finger_geoms=tuple(pads),
         arm_bodies=("robot_base", *bodies, "hand", *fingers),
     )
+
+
+class GripperArm(RobotDefinition):
+    """A built-in arm: a ``robot_base`` body, a serial chain of primitives, a ``hand`` and a parallel
+    gripper, put together in that order by :meth:`attach`.
+
+    A subclass sets the joint limits and the chain's look as class attributes, the finger geometry in
+    ``gripper`` (the keyword arguments of :func:`add_parallel_gripper`), and builds its own base and hand.
+    """
+
+    q_home: np.ndarray  # [rad], shape (n,)
+    q_lower: np.ndarray  # [rad], shape (n,)
+    q_upper: np.ndarray  # [rad], shape (n,)
+    velocity_limit: np.ndarray  # [rad/s], shape (n,)
+    link_radii: list[float]  # [m], one a link
+    kp: list[float]  # position-servo stiffness, one a joint
+    link_rgba: tuple[float, ...] = (0.92, 0.92, 0.94, 1.0)
+    joint_rgba: tuple[float, ...] = (0.25, 0.27, 0.3, 1.0)
+    gripper: dict[str, Any]  # the keyword arguments of add_parallel_gripper after the hand
+
+    @abc.abstractmethod
+    def frames(self) -> list[JointFrame]:
+        """Each joint's frame in its parent link, base first."""
+
+    @abc.abstractmethod
+    def add_base(self, base: mujoco.MjsBody) -> None:
+        """The geoms of the ``robot_base`` body, from the table up to joint 1."""
+
+    @abc.abstractmethod
+    def add_hand(self, last: mujoco.MjsBody) -> mujoco.MjsBody:
+        """The ``hand`` body on the last link (and anything between them); returns the hand."""
+
+    def attach(self, spec: mujoco.MjSpec, parent: mujoco.MjsBody) -> RobotInfo:
+        base = parent.add_body(name="robot_base")
+        self.add_base(base)
+        last, joints, actuators, bodies = add_serial_chain(
+            spec,
+            base,
+            self.frames(),
+            q_lower=self.q_lower,
+            q_upper=self.q_upper,
+            link_radii=self.link_radii,
+            kp=self.kp,
+            link_rgba=self.link_rgba,
+            joint_rgba=self.joint_rgba,
+        )
+        pads, fingers = add_parallel_gripper(spec, self.add_hand(last), **self.gripper)
+        return gripper_arm_info(
+            self.name, joints, actuators, bodies, pads, fingers, q_home=self.q_home, q_lower=self.q_lower,
+            q_upper=self.q_upper, velocity_limit=self.velocity_limit,
+        )
 
 
 def add_link_capsule(

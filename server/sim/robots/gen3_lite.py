@@ -20,14 +20,10 @@ import numpy as np
 
 from server.sim.robots.base import (
     BOX,
-    CAPSULE,
     CYLINDER,
-    RobotDefinition,
-    RobotInfo,
-    add_parallel_gripper,
-    add_serial_chain,
+    GripperArm,
+    JointFrame,
     arm_geom,
-    gripper_arm_info,
     register_robot,
     rpy_frame,
 )
@@ -59,43 +55,38 @@ KINOVA_BLACK = (0.12, 0.12, 0.13, 1.0)
 
 
 @register_robot
-class Gen3Lite(RobotDefinition):
+class Gen3Lite(GripperArm):
     name = "gen3_lite"
     # Kinova's specification sheet gives a 760 mm reach.
     reach_m = 0.76
+    q_home = GEN3_LITE_Q_HOME
+    q_lower = GEN3_LITE_Q_LOWER
+    q_upper = GEN3_LITE_Q_UPPER
+    velocity_limit = GEN3_LITE_VELOCITY_LIMIT
+    link_radii = [0.045, 0.042, 0.04, 0.035, 0.035, 0.035]
+    kp = [5000.0, 5000.0, 5000.0, 5000.0, 5000.0, 5000.0]
+    link_rgba = KINOVA_GREY
+    joint_rgba = KINOVA_BLACK
+    gripper = dict(
+        finger_travel=0.04,
+        finger_offset=0.075,
+        finger_length=0.06,
+        finger_width=0.022,
+        tcp_offset=GEN3_LITE_TCP_D,
+        rgba=KINOVA_GREY,
+        pad_rgba=KINOVA_BLACK,
+    )
 
-    def attach(self, spec: mujoco.MjSpec, parent: mujoco.MjsBody) -> RobotInfo:
-        base = parent.add_body(name="robot_base")
+    def frames(self) -> list[JointFrame]:
+        return [rpy_frame(xyz, rpy) for xyz, rpy, *_ in GEN3_LITE_JOINTS]
+
+    def add_base(self, base: mujoco.MjsBody) -> None:
         # The base column, from the table up to joint 1.
         arm_geom(base, type=CYLINDER, pos=[0, 0, 0.055], size=[0.05, 0.055, 0], rgba=KINOVA_GREY)
-        frames = [rpy_frame(xyz, rpy) for xyz, rpy, *_ in GEN3_LITE_JOINTS]
-        last, joints, actuators, bodies = add_serial_chain(
-            spec,
-            base,
-            frames,
-            q_lower=GEN3_LITE_Q_LOWER,
-            q_upper=GEN3_LITE_Q_UPPER,
-            link_radii=[0.045, 0.042, 0.04, 0.035, 0.035, 0.035],
-            kp=[5000.0, 5000.0, 5000.0, 5000.0, 5000.0, 5000.0],
-            link_rgba=KINOVA_GREY,
-            joint_rgba=KINOVA_BLACK,
-        )
+
+    def add_hand(self, last: mujoco.MjsBody) -> mujoco.MjsBody:
         # The end-effector link is the gripper base: a black body from the wrist to the finger roots.
         hand = last.add_body(name="hand", gravcomp=1.0)
         arm_geom(hand, type=CYLINDER, pos=[0, 0, 0.03], size=[0.035, 0.03, 0], rgba=KINOVA_BLACK)
         arm_geom(hand, type=BOX, pos=[0, 0, 0.067], size=[0.02, 0.05, 0.008], rgba=KINOVA_GREY)
-        pads, fingers = add_parallel_gripper(
-            spec,
-            hand,
-            finger_travel=0.04,
-            finger_offset=0.075,
-            finger_length=0.06,
-            finger_width=0.022,
-            tcp_offset=GEN3_LITE_TCP_D,
-            rgba=KINOVA_GREY,
-            pad_rgba=KINOVA_BLACK,
-        )
-        return gripper_arm_info(
-            self.name, joints, actuators, bodies, pads, fingers, q_home=GEN3_LITE_Q_HOME, q_lower=GEN3_LITE_Q_LOWER,
-            q_upper=GEN3_LITE_Q_UPPER, velocity_limit=GEN3_LITE_VELOCITY_LIMIT,
-        )
+        return hand

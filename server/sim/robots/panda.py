@@ -14,12 +14,9 @@ from server.sim.robots.base import (
     BOX,
     CAPSULE,
     CYLINDER,
-    RobotDefinition,
-    RobotInfo,
-    add_parallel_gripper,
-    add_serial_chain,
+    GripperArm,
+    JointFrame,
     arm_geom,
-    gripper_arm_info,
     modified_dh_frame,
     register_robot,
 )
@@ -44,41 +41,30 @@ PANDA_WHITE = (0.92, 0.92, 0.94, 1.0)
 
 
 @register_robot
-class Panda(RobotDefinition):
+class Panda(GripperArm):
     name = "panda"
     reach_m = 0.85
+    q_home = PANDA_Q_HOME
+    q_lower = PANDA_Q_LOWER
+    q_upper = PANDA_Q_UPPER
+    velocity_limit = PANDA_VELOCITY_LIMIT
+    link_radii = [0.06, 0.06, 0.06, 0.055, 0.055, 0.05, 0.045]
+    kp = [6000.0] * 7
+    gripper = dict(finger_travel=0.04, finger_offset=0.058, finger_length=0.05, finger_width=0.02, tcp_offset=0.1034)
 
-    def attach(self, spec: mujoco.MjSpec, parent: mujoco.MjsBody) -> RobotInfo:
-        base = parent.add_body(name="robot_base")
+    def frames(self) -> list[JointFrame]:
+        return [modified_dh_frame(a, d, alpha) for a, d, alpha in PANDA_DH]
+
+    def add_base(self, base: mujoco.MjsBody) -> None:
         arm_geom(base, type=CYLINDER, pos=[0, 0, 0.05], size=[0.09, 0.05, 0], rgba=PANDA_WHITE)
-        frames = [modified_dh_frame(a, d, alpha) for a, d, alpha in PANDA_DH]
         # Link 1's frame sits 0.333 m up; show the column from the base to it.
         arm_geom(base, type=CAPSULE, fromto=[0, 0, 0.1, 0, 0, 0.28], size=[0.06, 0, 0], rgba=PANDA_WHITE)
-        last, joints, actuators, bodies = add_serial_chain(
-            spec,
-            base,
-            frames,
-            q_lower=PANDA_Q_LOWER,
-            q_upper=PANDA_Q_UPPER,
-            link_radii=[0.06, 0.06, 0.06, 0.055, 0.055, 0.05, 0.045],
-            kp=[6000.0] * 7,
-        )
+
+    def add_hand(self, last: mujoco.MjsBody) -> mujoco.MjsBody:
         # Joint 7's link carries the flange; the hand is rotated -45 deg about z as on the real arm.
         arm_geom(last, type=CYLINDER, pos=[0, 0, PANDA_FLANGE_D / 2], size=[0.04, PANDA_FLANGE_D / 2, 0], rgba=PANDA_WHITE)
         quat = np.zeros(4)
         mujoco.mju_axisAngle2Quat(quat, np.array([0.0, 0.0, 1.0]), -np.pi / 4)
         hand = last.add_body(name="hand", pos=[0, 0, PANDA_FLANGE_D], quat=quat, gravcomp=1.0)
         arm_geom(hand, type=BOX, pos=[0, 0, 0.03], size=[0.03, 0.1, 0.03], rgba=PANDA_WHITE)
-        pads, fingers = add_parallel_gripper(
-            spec,
-            hand,
-            finger_travel=0.04,
-            finger_offset=0.058,
-            finger_length=0.05,
-            finger_width=0.02,
-            tcp_offset=0.1034,
-        )
-        return gripper_arm_info(
-            self.name, joints, actuators, bodies, pads, fingers, q_home=PANDA_Q_HOME, q_lower=PANDA_Q_LOWER,
-            q_upper=PANDA_Q_UPPER, velocity_limit=PANDA_VELOCITY_LIMIT,
-        )
+        return hand
