@@ -48,12 +48,15 @@ def add_marker(
     geom_type: mujoco.mjtGeom = mujoco.mjtGeom.mjGEOM_BOX,
 ) -> mujoco.MjsGeom:
     """A visual-only marker (target spot, boundary line) that nothing collides with."""
-    geom = spec.worldbody.add_geom(
-        name=name, type=geom_type, pos=list(pos), size=list(half_size), rgba=list(rgba)
-    )
-    geom.contype = geom.conaffinity = 0
-    geom.group = 1
-    return geom
+    return _visual_only(spec.worldbody, name=name, type=geom_type, pos=list(pos), size=list(half_size), rgba=list(rgba))
+
+
+def _visual_only(body: mujoco.MjsBody, **geom) -> mujoco.MjsGeom:
+    """A geom on ``body`` with the keyword arguments ``geom``, drawn in group 1 and colliding with nothing."""
+    added = body.add_geom(**geom)
+    added.contype = added.conaffinity = 0
+    added.group = 1
+    return added
 
 
 def add_free_box(
@@ -180,12 +183,7 @@ def add_visual(
     pos: Iterable[float] = (0, 0, 0),
 ) -> mujoco.MjsGeom:
     """A massless, visual-only geom on ``body`` (a bottle cap, a label); nothing collides with it."""
-    geom = body.add_geom(
-        name=name, type=geom_type, pos=list(pos), size=list(size), rgba=list(rgba), mass=0.0
-    )
-    geom.contype = geom.conaffinity = 0
-    geom.group = 1
-    return geom
+    return _visual_only(body, name=name, type=geom_type, pos=list(pos), size=list(size), rgba=list(rgba), mass=0.0)
 
 
 def add_outline(
