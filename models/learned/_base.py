@@ -343,10 +343,13 @@ def weights_mismatch(name: str, params: nets.Params, state_dim: int) -> ConfigEr
 
 def check_mlp(name: str, params: nets.Params, prefix: str, n_in: int, n_out: int, state_dim: int) -> None:
     """Raise ConfigError unless MLP ``prefix`` maps ``n_in`` features to ``n_out``."""
-    depth = nets.mlp_depth(params, prefix)
-    if (
-        depth == 0
-        or params[f"{prefix}.0.weight"].shape[1] != n_in
-        or params[f"{prefix}.{depth - 1}.weight"].shape[0] != n_out
-    ):
+    if mlp_width(name, params, prefix, n_in, state_dim) != n_out:
         raise weights_mismatch(name, params, state_dim)
+
+
+def mlp_width(name: str, params: nets.Params, prefix: str, n_in: int, state_dim: int) -> int:
+    """The number of outputs of MLP ``prefix``; ConfigError unless it has layers and takes ``n_in`` features."""
+    depth = nets.mlp_depth(params, prefix)
+    if depth == 0 or params[f"{prefix}.0.weight"].shape[1] != n_in:
+        raise weights_mismatch(name, params, state_dim)
+    return params[f"{prefix}.{depth - 1}.weight"].shape[0]

@@ -33,7 +33,7 @@ import numpy as np
 
 from models.base import register_action_map
 from models.learned import nets
-from models.learned._base import LearnedActionMap, LearnedMapConfig, check_mlp
+from models.learned._base import LearnedActionMap, LearnedMapConfig, mlp_width, weights_mismatch
 from models.learned.fitting import FitOutcome
 from models.learned.pca import principal_components
 from server.kernel.errors import ConfigError
@@ -116,12 +116,8 @@ class DPCMap(LearnedActionMap):
     @classmethod
     def check_params(cls, params, state_dim: int) -> None:
         super().check_params(params, state_dim)
-        depth = nets.mlp_depth(params, "dec")
-        n_out = params[f"dec.{depth - 1}.weight"].shape[0]
-        check_mlp(cls.name, params, "dec", state_dim, n_out, state_dim)
+        n_out = mlp_width(cls.name, params, "dec", state_dim, state_dim)
         if n_out % state_dim or params["ref.directions"].shape != (state_dim, state_dim):
-            from models.learned._base import weights_mismatch
-
             raise weights_mismatch(cls.name, params, state_dim)
 
     @classmethod

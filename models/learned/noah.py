@@ -25,7 +25,7 @@ from dataclasses import dataclass
 
 from models.base import register_action_map
 from models.learned import nets
-from models.learned._base import LearnedMapConfig, check_mlp, weights_mismatch
+from models.learned._base import LearnedMapConfig, mlp_width, weights_mismatch
 from models.learned.scl import EncodedMap, init_encoder
 
 
@@ -94,9 +94,7 @@ class NOAHMap(EncodedMap):
     @classmethod
     def check_params(cls, params, state_dim: int) -> None:
         super().check_params(params, state_dim)
-        depth = nets.mlp_depth(params, "dec.phi")
-        width = params[f"dec.phi.{depth - 1}.weight"].shape[0]
-        check_mlp(cls.name, params, "dec.phi", state_dim, width, state_dim)
+        width = mlp_width(cls.name, params, "dec.phi", state_dim, state_dim)
         layers = subnetwork_layers(params)
         for i, (h_in, h_out) in enumerate(layers):
             if params[f"dec.h.{i}.weight"].shape != (h_in * h_out, width):
