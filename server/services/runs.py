@@ -18,7 +18,7 @@ import math
 import re
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 from sqlalchemy import func, select
@@ -169,10 +169,34 @@ def _replayed(db: Session, table: type, participant: Participant, key: str, step
     return existing
 
 
-def _plan_and_step(db: Session, participant: Participant, step_key: str) -> tuple[ParticipantPlan, Step]:
-    """The participant's plan and its next step, which must be ``step_key``."""
+class _Claim(NamedTuple):
+    """A request for a participant's step, its participant locked: either the row an earlier request
+    with the same idempotency key stored (``replay``), or the plan and the step it may now run."""
+
+    participant: Participant
+    replay: Any
+    plan: ParticipantPlan | None
+    step: Step | None
+
+
+def _claim_step(
+    db: Session, participant_id: int, table: type, key: str, step_key: str, *, kinds: tuple[str, ...], wrong_kind: str
+) -> _Claim:
+    """Lock the participant and look for ``table``'s row stored under ``key``; without one, the
+    participant's next step, which must be ``step_key`` and of one of ``kinds``.
+
+    Raises:
+        StepOrderError: The step is not next, or of another kind (``wrong_kind`` ends the message).
+    """
+    participant = _lock_participant(db, participant_id)
+    existing = _replayed(db, table, participant, key, step_key)
+    if existing is not None:
+        return _Claim(participant, existing, None, None)
     plan = plan_of(participant)
-    return plan, _require_next(plan, _done_keys(db, participant.id), step_key)
+    step = _require_next(plan, _done_keys(db, participant.id), step_key)
+    if step.kind not in kinds:
+        raise StepOrderError(f"step {step_key!r} is a {step.kind}{wrong_kind}")
+    return _Claim(participant, None, plan, step)
 
 
 def complete_step(db: Session, participant: Participant, step_key: str, *, idempotency_key: str) -> StepCompletion:
@@ -180,14 +204,13 @@ def complete_step(db: Session, participant: Participant, step_key: str, *, idemp
     :func:`end_trial` and :func:`submit_survey`."""
     stored_key = f"page:{_check_key(idempotency_key)}"
     with committing(db):
-        participant = _lock_participant(db, participant.id)
-        existing = _replayed(db, StepCompletion, participant, stored_key, step_key)
-        if existing is not None:
-            return existing
-        plan, step = _plan_and_step(db, participant, step_key)
-        if step.kind not in ("consent", "instructions"):
-            raise StepOrderError(f"step {step_key!r} is a {step.kind}; it finishes by its own request")
-        _finish_step(db, participant, plan, step_key, stored_key)
+        claim = _claim_step(
+            db, participant.id, StepCompletion, stored_key, step_key,
+            kinds=("consent", "instructions"), wrong_kind="; it finishes by its own request",
+        )
+        if claim.replay is not None:
+            return claim.replay
+        _finish_step(db, claim.participant, claim.plan, step_key, stored_key)
         completion = db.scalar(select(StepCompletion).where(StepCompletion.idempotency_key == stored_key))
     return completion
 
@@ -250,13 +273,10 @@ def begin_trial(
     if not (math.isfinite(control_rate_hz) and control_rate_hz > 0):
         raise ConflictError(f"control_rate_hz must be positive and finite, got {control_rate_hz!r}")
     with committing(db):
-        participant = _lock_participant(db, participant.id)
-        existing = _replayed(db, Trial, participant, idempotency_key, step_key)
-        if existing is not None:
-            return existing
-        plan, step = _plan_and_step(db, participant, step_key)
-        if step.kind != "trial":
-            raise StepOrderError(f"step {step_key!r} is a {step.kind}, not a trial")
+        claim = _claim_step(db, participant.id, Trial, idempotency_key, step_key, kinds=("trial",), wrong_kind=", not a trial")
+        if claim.replay is not None:
+            return claim.replay
+        participant, step = claim.participant, claim.step
         now = utcnow()
         for running in db.scalars(select(Trial).where(Trial.participant_id == participant.id, Trial.status == "running")):
             running.status = "interrupted"
@@ -458,12 +478,13 @@ def submit_survey(
     it was a repeat of an earlier request (then nothing new is stored)."""
     _check_key(idempotency_key)
     with committing(db):
-        participant = _lock_participant(db, participant.id)
-        existing = _replayed(db, SurveySubmission, participant, idempotency_key, step_key)
-        if existing is not None:
-            return existing, True
-        plan, step = _plan_and_step(db, participant, step_key)
-        if step.kind != "survey" or step.instrument is None:
+        claim = _claim_step(
+            db, participant.id, SurveySubmission, idempotency_key, step_key, kinds=("survey",), wrong_kind=", not a survey"
+        )
+        if claim.replay is not None:
+            return claim.replay, True
+        participant, plan, step = claim.participant, claim.plan, claim.step
+        if step.instrument is None:
             raise StepOrderError(f"step {step_key!r} is a {step.kind}, not a survey")
         clean = get_instrument(step.instrument).validate_answers(dict(answers))
         block = db.scalar(select(Block).where(Block.participant_id == participant.id, Block.position == step.block_position))
