@@ -8,6 +8,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from server.kernel.cli import add_command
 from server.kernel.errors import ConfigError
 
 TRAIN_EPILOG = """\
@@ -170,13 +171,15 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     """Add ``train``, ``train-recipes`` and ``verify`` to the ``teleop-study`` command."""
     from models.training import DEFAULT_SEEDS, DEFAULT_VAL_FRACTION
 
-    train = subparsers.add_parser(
+    train = add_command(
+        subparsers,
         "train",
+        _run_train,
         help="train an action map on demonstrations and write a checkpoint",
         description="Train an action map (pca, scl, dpc, noah, cae, ae_loss) on a demonstration "
         "directory and write one checkpoint file.",
         epilog=TRAIN_EPILOG,
-        formatter_class=argparse.RawDescriptionHelpFormatter,
+        json_help="print a JSON summary instead of text (no progress bar)",
     )
     train.add_argument("map", metavar="MAP", help="registered action-map name, e.g. dpc")
     train.add_argument("--demos", required=True, type=Path, metavar="DIR", help="demonstration directory")
@@ -187,15 +190,15 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                        help=f"fraction of episodes held out for validation (default {DEFAULT_VAL_FRACTION})")
     train.add_argument("--seed", type=int, default=0, metavar="S", help="first seed; also seeds the episode split (default 0)")
     train.add_argument("--set", action="append", metavar="FIELD=VALUE", help="override a config field (JSON value); repeatable")
-    train.add_argument("--json", action="store_true", help="print a JSON summary instead of text (no progress bar)")
-    train.set_defaults(func=_run_train)
 
-    recipes = subparsers.add_parser(
+    recipes = add_command(
+        subparsers,
         "train-recipes",
+        _run_train_recipes,
         help="rebuild the shipped checkpoints from their recipes (make checkpoints)",
         description="Rebuild action-map checkpoints from a recipe file, from scratch, and write their manifest.",
         epilog=RECIPES_EPILOG,
-        formatter_class=argparse.RawDescriptionHelpFormatter,
+        json_help="print the manifest as JSON",
     )
     recipes.add_argument("--recipes", type=Path, default=None, metavar="FILE",
                          help="recipe file (default: models/checkpoints/recipes.yaml of the package)")
@@ -205,15 +208,15 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     recipes.add_argument("--work", type=Path, default=None, metavar="DIR",
                          help="keep the recorded demonstrations here (default: a temporary folder)")
     recipes.add_argument("--no-screen", action="store_true", help="skip the simulated-participant screen")
-    recipes.add_argument("--json", action="store_true", help="print the manifest as JSON")
-    recipes.set_defaults(func=_run_train_recipes)
 
-    verify = subparsers.add_parser(
+    verify = add_command(
+        subparsers,
         "verify",
+        _run_verify,
         help="check a map's claimed properties before deployment",
         description="Check an action-map checkpoint on held-out demonstration states.",
         epilog=VERIFY_EPILOG,
-        formatter_class=argparse.RawDescriptionHelpFormatter,
+        json_help="print the report as JSON",
     )
     verify.add_argument("file", metavar="FILE", type=Path, help="action-map checkpoint")
     verify.add_argument("--demos", required=True, type=Path, metavar="DIR", help="demonstrations of the map's robot")
@@ -221,5 +224,3 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     verify.add_argument("--reversal-steps", type=int, default=None, metavar="T",
                         help="Euler steps per half of each reversal sequence (default: 0.5 s of ticks)")
     verify.add_argument("--seed", type=int, default=0, metavar="S", help="seed of perturbations and actions (default 0)")
-    verify.add_argument("--json", action="store_true", help="print the report as JSON")
-    verify.set_defaults(func=_run_verify)

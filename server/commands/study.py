@@ -13,6 +13,7 @@ import sys
 from collections.abc import Callable
 from pathlib import Path
 
+from server.kernel.cli import add_command
 from server.kernel.errors import ConfigError
 
 
@@ -50,13 +51,10 @@ def _command(
 ) -> argparse.ArgumentParser:
     """A subcommand run by ``func`` taking ``--db``, first the positional STUDY (id or name) when
     ``study``, and ``--json`` (described by ``json_help``) when given."""
-    parser = subparsers.add_parser(name, help=help, description=description)
+    parser = add_command(subparsers, name, func, help=help, description=description, json_help=json_help)
     if study:
         parser.add_argument("study", metavar="STUDY", help="study id or name")
     _add_db(parser)
-    if json_help:
-        parser.add_argument("--json", action="store_true", help=json_help)
-    parser.set_defaults(func=func)
     return parser
 
 
