@@ -43,13 +43,6 @@ GEN3_LITE_JOINTS = [
 # Tool centre point along the end-effector link's z axis [m] (gen3_lite_2f_macro.xacro, tool_frame_joint).
 GEN3_LITE_TCP_D = 0.130
 
-GEN3_LITE_Q_LOWER = np.array([row[2] for row in GEN3_LITE_JOINTS])
-GEN3_LITE_Q_UPPER = np.array([row[3] for row in GEN3_LITE_JOINTS])
-GEN3_LITE_VELOCITY_LIMIT = np.array([row[4] for row in GEN3_LITE_JOINTS])
-# Gripper pointing straight down with its fingers closing along world y, tool centre point at (0.35, 0,
-# 0.25) m (in front of the base, above the table), elbow up; found by inverse kinematics.
-GEN3_LITE_Q_HOME = np.array([-0.1347, -0.375, 1.2726, 1.5708, 1.494, 1.4361])
-
 KINOVA_GREY = (0.80, 0.82, 0.82, 1.0)
 KINOVA_BLACK = (0.12, 0.12, 0.13, 1.0)
 
@@ -59,10 +52,10 @@ class Gen3Lite(GripperArm):
     name = "gen3_lite"
     # Kinova's specification sheet gives a 760 mm reach.
     reach_m = 0.76
-    q_home = GEN3_LITE_Q_HOME
-    q_lower = GEN3_LITE_Q_LOWER
-    q_upper = GEN3_LITE_Q_UPPER
-    velocity_limit = GEN3_LITE_VELOCITY_LIMIT
+    q_lower, q_upper, velocity_limit = (np.array(column) for column in list(zip(*GEN3_LITE_JOINTS))[2:])
+    # Gripper pointing straight down with its fingers closing along world y, tool centre point at
+    # (0.35, 0, 0.25) m (in front of the base, above the table), elbow up; found by inverse kinematics.
+    q_home = np.array([-0.1347, -0.375, 1.2726, 1.5708, 1.494, 1.4361])
     link_radii = [0.045, 0.042, 0.04, 0.035, 0.035, 0.035]
     kp = [5000.0, 5000.0, 5000.0, 5000.0, 5000.0, 5000.0]
     link_rgba = KINOVA_GREY

@@ -32,11 +32,6 @@ PANDA_DH = [
     (0.088, 0.0, np.pi / 2),
 ]
 PANDA_FLANGE_D = 0.107
-PANDA_Q_LOWER = np.array([-2.8973, -1.7628, -2.8973, -3.0718, -2.8973, -0.0175, -2.8973])
-PANDA_Q_UPPER = np.array([2.8973, 1.7628, 2.8973, -0.0698, 2.8973, 3.7525, 2.8973])
-PANDA_VELOCITY_LIMIT = np.array([2.175, 2.175, 2.175, 2.175, 2.61, 2.61, 2.61])
-# Gripper pointing down in front of the base: Franka's usual "ready" pose.
-PANDA_Q_HOME = np.array([0.0, -0.3, 0.0, -2.2, 0.0, 1.9, np.pi / 4])
 PANDA_WHITE = (0.92, 0.92, 0.94, 1.0)
 
 
@@ -44,10 +39,11 @@ PANDA_WHITE = (0.92, 0.92, 0.94, 1.0)
 class Panda(GripperArm):
     name = "panda"
     reach_m = 0.85
-    q_home = PANDA_Q_HOME
-    q_lower = PANDA_Q_LOWER
-    q_upper = PANDA_Q_UPPER
-    velocity_limit = PANDA_VELOCITY_LIMIT
+    q_lower = np.array([-2.8973, -1.7628, -2.8973, -3.0718, -2.8973, -0.0175, -2.8973])
+    q_upper = np.array([2.8973, 1.7628, 2.8973, -0.0698, 2.8973, 3.7525, 2.8973])
+    velocity_limit = np.array([2.175, 2.175, 2.175, 2.175, 2.61, 2.61, 2.61])
+    # Gripper pointing down in front of the base: Franka's usual "ready" pose.
+    q_home = np.array([0.0, -0.3, 0.0, -2.2, 0.0, 1.9, np.pi / 4])
     link_radii = [0.06, 0.06, 0.06, 0.055, 0.055, 0.05, 0.045]
     kp = [6000.0] * 7
     gripper = dict(finger_travel=0.04, finger_offset=0.058, finger_length=0.05, finger_width=0.02, tcp_offset=0.1034)
