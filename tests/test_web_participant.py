@@ -283,8 +283,7 @@ def test_surveys_are_validated_on_the_server_and_all_three_kinds_are_stored(web)
     with app.state.session_factory() as db:
         second = runs.progress(db, participant).next_step
     assert second.key == "b1.c2.test.1"
-    # The second interface this participant meets, whatever label the protocol gave it.
-    assert "Interface B · trial 1 of 1" in response.text
+    assert f"{second.label} · trial 1 of 1" in response.text
     with app.state.session_factory() as db:
         scores = dict(db.execute(select(SurveyResponse.item, SurveyResponse.score)).all())
         assert scores["mental"] == 55.0 and scores["pair:mental|physical"] == 1.0

@@ -14,7 +14,6 @@ into the ``TrialSpec``, which stays on the server.
 from __future__ import annotations
 
 import hashlib
-import re
 import secrets
 import time
 from collections.abc import Callable
@@ -28,7 +27,6 @@ from sqlalchemy.orm import Session
 from server.live.trial import TickChunk, TrialResult, TrialSpec
 from server.protocols import ParticipantPlan, Protocol, Step, from_snapshot, resolve_checkpoint
 from server.protocols.plan import BlockPlan
-from server.protocols.schema import label_letters
 from server.services import runs
 from server.services.enrolment import participant_by_token, plan_of
 from server.storage.tables import Participant
@@ -103,25 +101,8 @@ class ParticipantView:
             if s.kind == "trial" and s.block_position == step.block_position and s.label == step.label
         ]
         index = next(i for i, s in enumerate(same, start=1) if s.key == step.key)
-        label = self.shown_label(step.label) or "Trial"
+        label = step.label or "Trial"
         return f"{label} · trial {index} of {len(same)}"
-
-    def shown_label(self, label: str | None) -> str | None:
-        """The label a participant sees for a condition's stored ``label``: the letters follow the
-        order in which *this* participant meets the conditions, so the first interface after the
-        practice is always "Interface A" whatever the counterbalanced order (the stored labels,
-        which the experimenter sees, stay the protocol's)."""
-        label_format = self.protocol.label_format
-        before, _, after = label_format.partition("{letter}")
-        generated = re.compile(f"{re.escape(before)}[A-Z]+{re.escape(after)}")  # not a custom label
-        met: list[str] = []
-        for s in self.plan.steps:
-            if (s.kind == "trial" and s.phase != "practice" and s.label and s.label not in met
-                    and generated.fullmatch(s.label)):
-                met.append(s.label)
-        if label not in met:
-            return label
-        return label_format.format(letter=label_letters()[met.index(label)])
 
 
 def participant_view(db: Session, participant: Participant) -> ParticipantView:

@@ -328,12 +328,17 @@ def test_the_trial_page_fits_a_900x600_window(site, browser, tmp_path):
         context.close()
 
 
-def first_condition(app, token) -> str:
+def first_trial(app, token):
+    """The first trial step after the practice in a participant's plan."""
     from server.services.enrolment import participant_by_token, plan_of
 
     with app.state.session_factory() as db:
         plan = plan_of(participant_by_token(db, token))
-    return next(s.condition for s in plan.steps if s.kind == "trial" and s.phase != "practice")
+    return next(s for s in plan.steps if s.kind == "trial" and s.phase != "practice")
+
+
+def first_condition(app, token) -> str:
+    return first_trial(app, token).condition
 
 
 def test_the_nasa_tlx_sliders_answer_on_a_click_show_21_marks_and_survive_a_reload(site, browser):
@@ -369,8 +374,9 @@ def test_the_nasa_tlx_sliders_answer_on_a_click_show_21_marks_and_survive_a_relo
         context.close()
 
 
-def test_the_first_interface_is_a_and_the_trial_page_guards_its_buttons(site, browser):
-    """Whatever the counterbalanced order, the first interface is "Interface A"; before Start the
+def test_each_interface_keeps_its_blinded_label_and_the_trial_page_guards_its_buttons(site, browser):
+    """A condition's neutral label is the same for every participant (the blinding key's), whatever
+    the counterbalanced order puts first; before Start the
     mode button does nothing; the HUD shows the gripper and explains the mode; the block's
     instruction that only repeats the task is not shown; "Finish early" asks for a second press."""
     import time
@@ -386,14 +392,14 @@ def test_the_first_interface_is_a_and_the_trial_page_guards_its_buttons(site, br
         complete_page_steps(server.url, person.token)
         drive_trial(server.url, person.token)  # the practice
     page_text = httpx.get(f"{server.url}/p/{seven.token}", timeout=30).text
-    assert "Interface A · trial 1 of 1" in page_text
+    assert f"{first_trial(app, seven.token).label} · trial 1 of 1" in page_text
 
     context, page = new_page(browser)
     try:
         page.goto(f"{server.url}/p/{six.token}")
         session = session_getter(app, six.token)()
         until_js(page, "!document.getElementById('intro-start').disabled", timeout_s=120)
-        assert page.locator("#hud-heading").inner_text() == "Interface A · trial 1 of 1"
+        assert page.locator("#hud-heading").inner_text() == f"{first_trial(app, six.token).label} · trial 1 of 1"
         assert page.locator("#intro-card .prose").count() == 0  # the block's line repeats the task
         def tap(code):  # held long enough for the page's 40 ms poll to see it
             page.keyboard.down(code)
