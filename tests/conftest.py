@@ -219,7 +219,7 @@ def run_participant():
 
     def run(db, participant, *, ticks_per_trial: int = 200, stop_after: int | None = None):
         plan = plan_of(participant)
-        session = runs.open_session(db, participant)
+        visit = runs.open_visit(db, participant)
         done = set(runs.progress(db, participant).done)
         for index, step in enumerate(plan.steps):
             if stop_after is not None and index >= stop_after:
@@ -230,7 +230,7 @@ def run_participant():
             if step.kind in ("consent", "instructions"):
                 runs.complete_step(db, participant, step.key, idempotency_key=key)
             elif step.kind == "trial":
-                trial = runs.begin_trial(db, participant, step.key, idempotency_key=key, session_id=session.id)
+                trial = runs.begin_trial(db, participant, step.key, idempotency_key=key, visit_id=visit.id)
                 n_joints = 6 if step.robot == "gen3_lite" else 7
                 modes = tuple(range(min(step.n_modes or 1, 3)))
                 half = ticks_per_trial // 2

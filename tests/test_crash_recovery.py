@@ -20,7 +20,7 @@ from sqlalchemy import select
 
 from server.cli import main
 from server.storage import make_engine, make_session_factory
-from server.storage.tables import ParticipantSession, TickBatch, Trial
+from server.storage.tables import TickBatch, Trial, Visit
 from server.storage.ticks import decode_batch
 from tests.e2e.support import free_port
 
@@ -147,7 +147,7 @@ def test_kill_minus_nine_mid_trial_then_restart(tmp_path):
         np.testing.assert_allclose(t, np.arange(1, len(t) + 1) / RATE_HZ, atol=1e-9)
         assert trial.duration_s == t[-1]
         assert shown_s - t[-1] <= 1.0 + 0.25, (shown_s, t[-1])
-        assert db.scalar(select(ParticipantSession.end_reason)) == "server_stop"
+        assert db.scalar(select(Visit.end_reason)) == "server_stop"
     engine.dispose()
 
     out = tmp_path / "export"

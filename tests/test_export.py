@@ -46,7 +46,7 @@ def exported(demo_study, run_participant, tmp_path_factory):
     enrolment.withdraw(db, people[3], actor="test")
     run_participant(db, people[4], stop_after=2)
     crashed = runs.begin_trial(db, people[4], "practice.1", idempotency_key="crashed-attempt")
-    runs.open_session(db, people[4])  # reconnect: the attempt is flagged interrupted
+    runs.open_visit(db, people[4])  # reconnect: the attempt is flagged interrupted
     summary = export_study(db, study, tmp_path / "out", actor="tester")
     yield {"db": db, "study": study, "created": created, "summary": summary, "out": tmp_path / "out", "crashed": crashed}
     db.close()

@@ -353,11 +353,11 @@ def test_interrupted_trial_is_kept_flagged_and_repeated(db, demo_study):
     participant = _one(db, demo_study)
     runs.complete_step(db, participant, "consent", idempotency_key="k-consent")
     runs.complete_step(db, participant, "instructions", idempotency_key="k-instructions")
-    first_session = runs.open_session(db, participant)
-    crashed = runs.begin_trial(db, participant, "practice.1", idempotency_key="k-attempt-1", session_id=first_session.id)
+    first_visit = runs.open_visit(db, participant)
+    crashed = runs.begin_trial(db, participant, "practice.1", idempotency_key="k-attempt-1", visit_id=first_visit.id)
     runs.record_events(db, crashed, [EventRecord(0, 0.0, "trial_start")])
     # The browser reconnects: a new session flags the running trial and the step comes up again.
-    runs.open_session(db, participant)
+    runs.open_visit(db, participant)
     db.refresh(crashed)
     assert crashed.status == "interrupted"
     state = runs.progress(db, participant)

@@ -138,7 +138,7 @@ def _participant_flow(factory, token: str, report, checkpoint_dir, seed, log) ->
 
 def _run_participant(db, factory, participant, report, checkpoint_dir, seed, log) -> Generator:
     rng = np.random.default_rng([seed, 11])
-    session = runs.open_session(db, participant)
+    visit = runs.open_visit(db, participant)
     block_trials: dict[int, list[TrialSummary]] = defaultdict(list)
     while True:
         view = participation.participant_view(db, participant)
@@ -155,7 +155,7 @@ def _run_participant(db, factory, participant, report, checkpoint_dir, seed, log
         attempt = runs.next_attempt(db, participant, step.key)
         spec = participation.trial_spec(view, attempt=attempt, checkpoint_dir=checkpoint_dir)
         trial = runs.begin_trial(
-            db, participant, step.key, idempotency_key=participation.new_idempotency_key(), session_id=session.id
+            db, participant, step.key, idempotency_key=participation.new_idempotency_key(), visit_id=visit.id
         )
         db.commit()  # nothing of this participant's stays open while its trial runs elsewhere
         result, time_limit_s = yield spec
@@ -170,7 +170,7 @@ def _run_participant(db, factory, participant, report, checkpoint_dir, seed, log
             report.successes_by_condition[step.condition or step.map or ""].append(result.success)
         if log is not None:
             log(f"{participant.code} {step.key}: {result.end_reason} after {result.duration_s:.1f} s")
-    runs.close_session(db, session.id, reason="completed")
+    runs.close_visit(db, visit.id, reason="completed")
 
 
 def _simulate(spec, skill: ParticipantSkill | None):

@@ -1,4 +1,4 @@
-"""A participant's run through their plan: sessions, steps, trials, events, tick logs and surveys.
+"""A participant's run through their plan: visits, steps, trials, events, tick logs and surveys.
 
 Every function commits before it returns, so whatever it acknowledges survives a crash of the
 server (``kill -9``) and, with SQLite's ``synchronous=FULL``, of the machine. Every submission is
@@ -8,7 +8,7 @@ nothing.
 
 Order is enforced: a step can be started or completed only when it is the participant's next
 unfinished step. A finished trial cannot be redone. A trial still ``running`` when the participant
-opens a new session (a crash, a closed tab) is marked ``interrupted``: it stays in the database,
+opens a new visit (a crash, a closed tab) is marked ``interrupted``: it stays in the database,
 flagged, and the step is repeated as a new attempt.
 """
 
@@ -34,7 +34,7 @@ from server.storage.tables import (
     Block,
     Event,
     Participant,
-    ParticipantSession,
+    Visit,
     StepCompletion,
     SurveyResponse,
     SurveySubmission,
@@ -215,15 +215,15 @@ def complete_step(db: Session, participant: Participant, step_key: str, *, idemp
     return completion
 
 
-def open_session(db: Session, participant: Participant) -> ParticipantSession:
-    """Start a participant's visit. Earlier open sessions end (``superseded``) and any trial still
+def open_visit(db: Session, participant: Participant) -> Visit:
+    """Start a participant's visit. Earlier open visits end (``superseded``) and any trial still
     running is marked ``interrupted``, so its step will be repeated."""
     with committing(db):
         participant = _lock_participant(db, participant.id)
         now = utcnow()
         for old in db.scalars(
-            select(ParticipantSession).where(
-                ParticipantSession.participant_id == participant.id, ParticipantSession.ended_at.is_(None)
+            select(Visit).where(
+                Visit.participant_id == participant.id, Visit.ended_at.is_(None)
             )
         ):
             old.ended_at = now
@@ -231,23 +231,23 @@ def open_session(db: Session, participant: Participant) -> ParticipantSession:
         for trial in db.scalars(select(Trial).where(Trial.participant_id == participant.id, Trial.status == "running")):
             trial.status = "interrupted"
             trial.ended_at = now
-        session = ParticipantSession(participant_id=participant.id)
-        db.add(session)
+        visit = Visit(participant_id=participant.id)
+        db.add(visit)
         participant.last_seen_at = now
         db.flush()
-    return session
+    return visit
 
 
-def close_session(db: Session, session_id: int, *, reason: str = "closed") -> None:
-    """End a visit (the browser disconnected). Running trials stay running until the next session
+def close_visit(db: Session, visit_id: int, *, reason: str = "closed") -> None:
+    """End a visit (the browser disconnected). Running trials stay running until the next visit
     or an explicit :func:`interrupt_trial`."""
     with committing(db):
-        session = db.get(ParticipantSession, session_id)
-        if session is None:
-            raise NotFoundError(f"no session {session_id}")
-        if session.ended_at is None:
-            session.ended_at = utcnow()
-            session.end_reason = reason[:32]
+        visit = db.get(Visit, visit_id)
+        if visit is None:
+            raise NotFoundError(f"no visit {visit_id}")
+        if visit.ended_at is None:
+            visit.ended_at = utcnow()
+            visit.end_reason = reason[:32]
 
 
 def begin_trial(
@@ -256,7 +256,7 @@ def begin_trial(
     step_key: str,
     *,
     idempotency_key: str,
-    session_id: int | None = None,
+    visit_id: int | None = None,
     n_modes: int | None = None,
     control_rate_hz: float = 100.0,
 ) -> Trial:
@@ -265,7 +265,7 @@ def begin_trial(
     Args:
         step_key: The step (from the plan).
         idempotency_key: Repeating a call with the same key returns the same trial.
-        session_id: The visit the trial runs in.
+        visit_id: The visit the trial runs in.
         n_modes: Modes the map offers (for per-mode times); defaults to the step's declared count.
         control_rate_hz: The loop's tick rate in [Hz].
     """
@@ -289,7 +289,7 @@ def begin_trial(
         if block is None:  # pragma: no cover - enrolment writes every block of the plan
             raise NotFoundError(f"participant {participant.code} has no block {step.block_position}")
         trial = Trial(
-            participant_id=participant.id, block_id=block.id, session_id=session_id, step_key=step_key,
+            participant_id=participant.id, block_id=block.id, visit_id=visit_id, step_key=step_key,
             attempt=attempt, idempotency_key=idempotency_key, task=step.task, robot=step.robot,
             condition=step.condition, map=step.map, label=step.label, phase=step.phase,
             trial_number=step.trial_number, time_limit_s=step.time_limit_s,
@@ -442,7 +442,7 @@ def interrupt_abandoned(db: Session) -> list[Trial]:
             trial.end_reason = "server_stop"
             trial.duration_s = float(last_tick or 0.0)
             trial.ended_at = now
-        for visit in db.scalars(select(ParticipantSession).where(ParticipantSession.ended_at.is_(None))):
+        for visit in db.scalars(select(Visit).where(Visit.ended_at.is_(None))):
             visit.ended_at = now
             visit.end_reason = "server_stop"
     return flagged

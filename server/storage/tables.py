@@ -10,7 +10,8 @@ Tables:
 * ``participants``: one per enrolment: pseudonymous code, hashed link token, cohort, slot, sequence and
   the stored plan. ``participant_identities`` keeps identifying data (an email, a panel id) apart,
   and is never exported.
-* ``sessions``: a participant's visits (one per connected browser).
+* ``sessions``: a participant's visits (one per connected browser; :class:`Visit`, the table keeps
+  its first name so that existing databases need no migration).
 * ``blocks``: the participant's practice and blocks in their order, with the condition order.
 * ``trials``: one per attempt at a trial step; an interrupted attempt is kept and flagged.
 * ``events``: mode switches, resets, subtasks, start and end, per trial.
@@ -222,7 +223,9 @@ class ParticipantIdentity(Base):
     created_at: Mapped[dt.datetime] = mapped_column(Timestamp, default=utcnow)
 
 
-class ParticipantSession(Base):
+class Visit(Base):
+    """A participant's visit: one connected browser, from the link's opening to its disconnect."""
+
     __tablename__ = "sessions"
 
     id: Mapped[int] = mapped_column(Integer, primary_key=True)
@@ -266,7 +269,8 @@ class Trial(Base):
     id: Mapped[int] = mapped_column(Integer, primary_key=True)
     participant_id: Mapped[int] = mapped_column(ForeignKey("participants.id"), index=True)
     block_id: Mapped[int] = mapped_column(ForeignKey("blocks.id"), index=True)
-    session_id: Mapped[int | None] = mapped_column(ForeignKey("sessions.id"))
+    #: The visit the attempt ran in (column ``session_id``).
+    visit_id: Mapped[int | None] = mapped_column("session_id", ForeignKey("sessions.id"))
     step_key: Mapped[str] = mapped_column(String(64))
     attempt: Mapped[int] = mapped_column(Integer)
     idempotency_key: Mapped[str] = mapped_column(String(64), unique=True)

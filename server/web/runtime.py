@@ -153,7 +153,7 @@ class WebRuntime:
                     participant = db.get(Participant, binding.participant_id)
                     trial = runs.begin_trial(
                         db, participant, spec.key, idempotency_key=participation.new_idempotency_key(),
-                        session_id=binding.visit_id, n_modes=n_modes, control_rate_hz=session.rate_hz,
+                        visit_id=binding.visit_id, n_modes=n_modes, control_rate_hz=session.rate_hz,
                     )
                     return trial.id
 
@@ -232,8 +232,8 @@ class WebRuntime:
     def open_visit(self, participant_id: int) -> int:
         with self.session_factory() as db:
             participant = db.get(Participant, participant_id)
-            return runs.open_session(db, participant).id
+            return runs.open_visit(db, participant).id
 
     def close_visit(self, visit_id: int) -> None:
         with self.session_factory() as db:
-            runs.close_session(db, visit_id, reason="disconnected")
+            runs.close_visit(db, visit_id, reason="disconnected")
