@@ -109,3 +109,24 @@ def test_user_password_replaces_the_password_revokes_tokens_and_is_audited(tmp_p
     engine.dispose()
     assert main(["user", "password", "--db", url, "--username", "nobody", "--password", PASSWORD]) == 2
     assert capsys.readouterr().err == "error: no user 'nobody'\n"
+
+
+def test_the_docs_page_loads_swagger_ui_from_the_package_and_nothing_from_the_network(tmp_path):
+    import re
+
+    from tests.e2e.support import make_settings
+
+    with TestClient(create_app(make_settings(tmp_path, environment="development"))) as client:
+        page = client.get("/docs").text
+        urls = re.findall(r"""(?:src|href)=['"]([^'"]+)['"]""", page) + re.findall(r"""url: *['"]([^'"]+)['"]""", page)
+        assert sorted(urls) == ["/docs/assets/favicon-32x32.png", "/docs/assets/swagger-ui-bundle.js",
+                                "/docs/assets/swagger-ui.css", "/openapi.json"]
+        assert '"validatorUrl": null' in page  # no badge fetched from the validator service
+        script = client.get("/docs/assets/swagger-ui-bundle.js")
+        assert script.status_code == 200 and script.headers["content-type"].startswith("text/javascript")
+        assert len(script.content) > 1_000_000 and b"SwaggerUIBundle" in script.content
+        assert client.get("/docs/assets/swagger-ui.css").headers["content-type"].startswith("text/css")
+        for name in ("LICENSE", "README.md", "..%2Fapp.py", "swagger-ui-bundle.js.LICENSE.txt"):
+            assert client.get(f"/docs/assets/{name}").status_code == 404, name
+    with TestClient(create_app(make_settings(tmp_path, environment="production"))) as client:
+        assert client.get("/docs/assets/swagger-ui-bundle.js").status_code == 404

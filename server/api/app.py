@@ -84,9 +84,9 @@ def create_app(settings: Settings | None = None, *, engine: Engine | None = None
         version=__version__,
         description="Experimenter and participant API of the teleoperation user-study platform.",
         lifespan=lifespan,
-        # Swagger UI's page loads its assets from a CDN (no installed package ships them): only in
-        # development, on loopback (see server.core.config.decide_environment).
-        docs_url="/docs" if settings.environment == "development" else None,
+        # /docs (Swagger UI from the package's own files) only in development, on loopback (see
+        # server.core.config.decide_environment, and server.api.docs below).
+        docs_url=None,
         redoc_url=None,
     )
     app.state.settings = settings
@@ -116,6 +116,10 @@ def create_app(settings: Settings | None = None, *, engine: Engine | None = None
 
     for module in (health, auth, users, studies, participant):
         app.include_router(module.router)
+    if settings.environment == "development":
+        from server.api.docs import docs_router
+
+        app.include_router(docs_router(app.openapi_url, app.title))
     # --- participant pages and experimenter dashboard (server.web) ---
     from server.web import include_web
 

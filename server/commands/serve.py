@@ -180,7 +180,7 @@ def startup_lines(settings: Settings, prepared: Prepared) -> list[str]:
     ]
     if prepared.environment == "development":
         lines.append("  mode: development (loopback only; --environment production or TELEOP_ENVIRONMENT=production turns it off)")
-        lines.append(f"  API documentation: {settings.base_url}/docs (its page loads Swagger UI from a CDN: needs network)")
+        lines.append(f"  API documentation: {settings.base_url}/docs (Swagger UI, shipped with the package)")
     else:
         lines.append("  mode: production (no account is created or changed; no /docs)")
     if prepared.interrupted:
