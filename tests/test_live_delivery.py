@@ -29,10 +29,11 @@ def test_a_lane_runs_its_calls_in_order_on_a_pool_of_many_threads():
     assert done == list(range(len(delays)))
 
 
-def test_a_failing_call_does_not_stop_the_lane():
+def test_a_failing_call_does_not_stop_the_lane_and_is_logged(caplog):
     done: list[str] = []
     with ThreadPoolExecutor(max_workers=2) as pool:
         lane = SerialLane(pool)
         lane.submit(lambda: (_ for _ in ()).throw(RuntimeError("storage failed")))
         lane.submit(lambda: done.append("next"))
     assert done == ["next"]
+    assert any(r.exc_info and "storage failed" in str(r.exc_info[1]) for r in caplog.records)

@@ -8,15 +8,19 @@ interrupted attempt was closed. :class:`SerialLane` keeps them in order without 
 from __future__ import annotations
 
 import collections
+import logging
 import threading
 from collections.abc import Callable
 from concurrent.futures import Executor
+
+log = logging.getLogger(__name__)
 
 
 class SerialLane:
     """Runs submitted calls one after another, in submission order, on ``executor``.
 
-    A call's exception is not raised anywhere: each call reports its own failures.
+    A call's exception is not raised anywhere (each call reports its own failures to the
+    participant); it is logged, and the next call runs.
     """
 
     def __init__(self, executor: Executor) -> None:
@@ -45,5 +49,5 @@ class SerialLane:
                 call = self._queue.popleft()
             try:
                 call()
-            except Exception:  # noqa: BLE001 - the call has reported it (see the class docstring)
-                pass
+            except Exception:  # noqa: BLE001 - the lane goes on (see the class docstring)
+                log.exception("a delivery failed; the next one runs")
