@@ -12,7 +12,17 @@ from server.live.session import LiveSession
 from server.live.snapshot import IDLE, SessionSnapshot
 from server.live.worker import RemoteInput, SessionProcess
 
-IMPLEMENTATIONS = [LiveSession, SessionProcess]
+try:  # the cluster extra: a handle on a session in a Ray actor (needs no cluster to be built)
+    from server.cluster.sessions import RayInput, RaySession
+except ImportError:  # pragma: no cover - the dev environment has it
+    RayInput = RaySession = None
+
+IMPLEMENTATIONS = [LiveSession, SessionProcess] + ([RaySession] if RaySession is not None else [])
+INPUTS = [InputChannel, lambda: RemoteInput(SessionProcess("contract"), 0.1)]
+INPUT_IDS = ["InputChannel", "RemoteInput"]
+if RaySession is not None:
+    INPUTS.append(lambda: RayInput(RaySession("contract"), 0.1))
+    INPUT_IDS.append("RayInput")
 
 
 def _members(protocol: type) -> dict[str, object]:
@@ -37,9 +47,7 @@ def test_a_session_implements_every_member_of_the_handle(implementation):
     assert isinstance(instance.snapshot(), SessionSnapshot)
 
 
-@pytest.mark.parametrize(
-    "make", [InputChannel, lambda: RemoteInput(SessionProcess("contract"), 0.1)], ids=["InputChannel", "RemoteInput"]
-)
+@pytest.mark.parametrize("make", INPUTS, ids=INPUT_IDS)
 def test_an_input_implements_every_member_of_the_session_input(make):
     instance = make()
     kind = type(instance)

@@ -18,7 +18,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import os
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from concurrent.futures import Executor
 
 from server.kernel.errors import ConfigError
@@ -73,4 +73,17 @@ def executor_for(args: argparse.Namespace) -> Iterator[Executor | None]:
         executor.shutdown()
 
 
-__all__ = ["ENV_VAR", "FAN_OUT_COMMANDS", "add_ray_option", "executor_for", "ray_address"]
+def sessions_on_cluster(address: str, namespace: str, key_of: Callable[[int], str]) -> Callable[[int], bool]:
+    """For ``serve --ray``: join the cluster at ``address`` and return whether a participant's
+    live session actor (named after ``key_of(participant id)``) still runs there in ``namespace``
+    (what the start's sweep of abandoned attempts spares)."""
+    try:
+        from server.cluster.sessions import join_cluster, session_exists
+    except ImportError as exc:
+        raise ConfigError(f"--ray needs the cluster extra (pip install 'teleop-study[cluster]'): {exc}") from None
+
+    join_cluster(address)
+    return lambda participant_id: session_exists(key_of(participant_id), namespace)
+
+
+__all__ = ["ENV_VAR", "FAN_OUT_COMMANDS", "add_ray_option", "executor_for", "ray_address", "sessions_on_cluster"]

@@ -44,7 +44,7 @@ class RayExecutor(concurrent.futures.Executor):
         self._task = ray.remote(num_cpus=cpus_per_task)(_run_pickled)
         self._connected_here = not ray.is_initialized()
         if self._connected_here:
-            _connect(address)
+            connect(address)
         self.width = max(1, int(ray.cluster_resources().get("CPU", 1) // cpus_per_task))
 
     def submit(self, fn, /, *args, **kwargs) -> concurrent.futures.Future:
@@ -79,7 +79,14 @@ def _run_pickled(call: bytes) -> bytes:
         return ray.cloudpickle.dumps((True, exc))
 
 
-def _connect(address: str) -> None:
+def connect(address: str) -> None:
+    """Join the cluster at ``address`` (``local`` starts a private one in this process).
+
+    Raises:
+        ConfigError: It cannot be reached.
+    """
+    if not address:
+        raise ConfigError(NO_ADDRESS)
     options: dict[str, Any] = {"logging_level": logging.WARNING, "log_to_driver": True}
     try:
         if address == LOCAL:
@@ -90,4 +97,4 @@ def _connect(address: str) -> None:
         raise ConfigError(f"cannot join the Ray cluster at {address!r}: {exc}") from None
 
 
-__all__ = ["LOCAL", "RayExecutor"]
+__all__ = ["LOCAL", "RayExecutor", "connect"]

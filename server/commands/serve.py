@@ -41,7 +41,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    "hosts only (default: development for an empty database on loopback, else production)")
     p.add_argument("--no-demo", action="store_true", help="do not create the demo study")
     p.add_argument("--max-sessions", type=int, default=None,
-                   help="participants on a trial page at once (default 8; one process each)")
+                   help="participants on a trial page at once (default 8; one process each; with --ray "
+                   "the cluster's room bounds them instead)")
+    p.add_argument("--ray", metavar="ADDRESS", default=None,
+                   help="run each live session in a Ray actor on the cluster at ADDRESS: auto (the cluster "
+                   "this machine joined with `ray start`), HOST:PORT of the head, or local (a private "
+                   "one); default $TELEOP_RAY_ADDRESS, else one process per session on this machine")
     p.add_argument("--log-level", default="warning", choices=["critical", "error", "warning", "info", "debug"],
                    help="server log level (default warning)")
     p.set_defaults(func=cmd_serve)
@@ -73,10 +78,14 @@ class Prepared:
     interrupted: int = 0
 
 
-def prepare(settings: Settings, *, demo: bool = True) -> Prepared:
+def prepare(settings: Settings, *, demo: bool = True, still_running=None) -> Prepared:  # noqa: ANN001
     """Migrate the database, decide the mode, create the demo study if needed and, in development
     mode on a fresh database, the ``admin`` account and one demo participant. A broken demo protocol
     is reported on stderr and does not stop the server.
+
+    ``still_running`` (participant id -> bool) spares the attempts of participants whose live
+    session still runs on the cluster (``--ray``: another web server's, or one this server left
+    running when it stopped); see :func:`~server.services.runs.interrupt_abandoned`.
 
     Raises:
         ConfigError: Development mode on a host that is not loopback.
@@ -92,7 +101,7 @@ def prepare(settings: Settings, *, demo: bool = True) -> Prepared:
     try:
         with make_session_factory(engine)() as db:
             environment = decide_environment(settings, database_in_use=_in_use(db))
-            interrupted = len(runs.interrupt_abandoned(db))
+            interrupted = len(runs.interrupt_abandoned(db, still_running=still_running))
             demo_name, created = _ensure_demo_study(db, settings) if demo else (None, False)
             if environment == "development":
                 password = accounts.create_development_admin(db)
@@ -159,9 +168,15 @@ def cmd_serve(args: argparse.Namespace) -> int:
 
     settings = get_settings(
         host=args.host, port=args.port, database_url=args.db, public_base_url=args.base_url,
-        environment=args.environment, max_live_sessions=args.max_sessions,
+        environment=args.environment, max_live_sessions=args.max_sessions, ray_address=args.ray,
     )
-    prepared = prepare(settings, demo=not args.no_demo)
+    still_running = None
+    if settings.ray_address:
+        from server.cluster import sessions_on_cluster
+        from server.web.runtime import participant_session_key
+
+        still_running = sessions_on_cluster(settings.ray_address, settings.ray_namespace, participant_session_key)
+    prepared = prepare(settings, demo=not args.no_demo, still_running=still_running)
     settings = settings.model_copy(update={"environment": prepared.environment})
     print("\n".join(startup_lines(settings, prepared)), flush=True)
     uvicorn.Server(uvicorn_config(create_app(settings), settings, log_level=args.log_level)).run()
@@ -183,6 +198,9 @@ def startup_lines(settings: Settings, prepared: Prepared) -> list[str]:
         lines.append(f"  API documentation: {settings.base_url}/docs (Swagger UI, shipped with the package)")
     else:
         lines.append("  mode: production (no account is created or changed; no /docs)")
+    if settings.ray_address:
+        lines.append(f"  live sessions: Ray actors on the cluster at {settings.ray_address} "
+                     f"(namespace {settings.ray_namespace})")
     if prepared.interrupted:
         lines.append(f"  trial attempts an earlier stop left running, now interrupted: {prepared.interrupted}")
     if prepared.demo_study:

@@ -58,6 +58,15 @@ class Settings(BaseSettings):
             before they are read (a protocol upload is a few kB).
         secure_cookies: Whether login cookies carry the Secure flag (sent over https only); None
             (the default) means on in production and whenever the public base URL is https.
+        ray_address: Run each live session in a Ray actor on the cluster at this address (``auto``:
+            the cluster this machine joined with ``ray start``; ``HOST:PORT`` of the head; ``local``:
+            a private one-machine cluster); None (the default) runs them in processes of this
+            machine. See the README's "Running on a cluster".
+        ray_namespace: The Ray namespace of this deployment's live sessions: every web server of
+            one deployment (one database) uses the same, two deployments on one cluster differ.
+        ray_session_resources: Custom Ray resources each live session asks for besides its CPU
+            share and session slot, e.g. ``{"site_lab_a": 0.001}`` to keep a deployment's sessions
+            on the nodes that declare that resource (the nodes near one site).
         forwarded_allow_ips: Addresses of the reverse proxies whose ``X-Forwarded-For`` header names
             the client (comma-separated, or ``*``); empty (the default) trusts the header from no one.
     """
@@ -79,6 +88,9 @@ class Settings(BaseSettings):
     max_request_bytes: int = Field(default=2 * 1024 * 1024, ge=1024)
     forwarded_allow_ips: str = ""
     secure_cookies: bool | None = None
+    ray_address: str | None = None
+    ray_namespace: str = Field(default="teleop-study", min_length=1, max_length=64, pattern=r"^[A-Za-z0-9_.-]+$")
+    ray_session_resources: dict[str, float] = Field(default_factory=dict)
 
     @field_validator("public_base_url", "viewer_base_url")
     @classmethod

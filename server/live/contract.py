@@ -1,11 +1,11 @@
 """The one interface of a live session, wherever it runs.
 
 :class:`SessionHandle` is everything the web layer (:mod:`server.web`), the session manager and the
-benchmarks call on a session. Two implementations exist today: :class:`~server.live.session.LiveSession`
-(in this process, one simulation thread) and :class:`~server.live.worker.SessionProcess` (a handle on
-a ``LiveSession`` in a child process). A session hosted elsewhere (a Ray actor, another machine)
-plugs in by implementing this protocol; ``tests/test_live_contract.py`` checks every implementation
-against it.
+benchmarks call on a session. Three implementations exist: :class:`~server.live.session.LiveSession`
+(in this process, one simulation thread), :class:`~server.live.worker.SessionProcess` (a handle on
+a ``LiveSession`` in a child process) and :class:`~server.cluster.sessions.RaySession` (a handle on
+a ``LiveSession`` in a Ray actor on any node of a cluster). ``tests/test_live_contract.py`` checks
+every implementation against it.
 
 Lifecycle: :meth:`~SessionHandle.start`, then :meth:`~SessionHandle.load` a :class:`TrialSpec`,
 :meth:`~SessionHandle.connect` when the participant's input opens, :meth:`~SessionHandle.start_trial`
@@ -54,7 +54,9 @@ class SessionHandle(Protocol):
         session_id: The manager's key.
         rate_hz: Tick rate in [Hz].
         input: Where the participant's input goes.
-        viewer_port: The loopback port of the session's viser server, None before the first load.
+        viewer_port: The loopback port of the session's viser server on this machine, None before
+            the first load (and always for a session on another node: :meth:`serve_viewer`
+            reaches its viewer).
 
     Every method raises :class:`~server.live.trial.LiveSessionError` when the session cannot do
     what is asked in its current state.
@@ -97,6 +99,12 @@ class SessionHandle(Protocol):
 
     def connect(self) -> None:
         """A participant input connection opened."""
+        ...
+
+    def claim_input(self) -> bool:
+        """The connection that opened last takes over the input: a trial still running under an
+        earlier connection is interrupted (kept, flagged, repeated). True if one was. A trial
+        whose earlier connection was on a web server that has gone runs on."""
         ...
 
     def disconnect(self) -> None:
@@ -148,6 +156,11 @@ class SessionHandle(Protocol):
     def stream_stats(self) -> StreamStats: ...
 
     def viewer_clients(self) -> int: ...
+
+    async def serve_viewer(self, websocket: Any) -> None:
+        """Relay an authorised, not yet accepted browser websocket to the session's viewer until
+        either side closes (closed at once when there is no scene to show)."""
+        ...
 
     @property
     def last_error(self) -> str | None: ...

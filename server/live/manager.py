@@ -8,8 +8,10 @@ small worker pool so that saving them never delays a tick.
 
 from __future__ import annotations
 
+import functools
 import threading
 import time
+import uuid
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 
@@ -26,6 +28,10 @@ class SessionLimitError(TeleopStudyError):
     """Every live-session slot is taken."""
 
 
+#: Where a session may run (see :class:`SessionManager`).
+ISOLATIONS = ("thread", "process", "ray")
+
+
 class SessionManager:
     """The application's live sessions.
 
@@ -37,7 +43,14 @@ class SessionManager:
             in [s], is destroyed by :meth:`reap_idle` (and by the reaper thread, once started).
         isolation: ``thread``: sessions run in this process (tests, scripts); ``process``: each in
             a child process of its own (:class:`~server.live.worker.SessionProcess`), which is how
-            the web server holds 8 sessions at 100 Hz on two cores.
+            the web server holds 8 sessions at 100 Hz on two cores; ``ray``: each in a Ray actor on
+            any node of the cluster this process joined (:class:`~server.cluster.sessions.RaySession`,
+            ``serve --ray``). With ``ray`` the cluster's room bounds the sessions instead of
+            ``max_sessions`` (a full cluster raises :class:`SessionLimitError` too), and a session
+            another web server created is joined, not created again.
+        ray_session: The handle class of a Ray-hosted session (``ray`` isolation; its callers pass
+            :class:`~server.cluster.sessions.RaySession` with the deployment's namespace bound),
+            called as the other handles are, plus this manager's ``owner`` id.
         session_options: Keyword options passed to every :class:`LiveSession`.
     """
 
@@ -47,12 +60,18 @@ class SessionManager:
         max_sessions: int = 8,
         on_trial_end: Callable[[TrialResult], None] | None = None,
         idle_timeout_s: float = 600.0,
-        isolation: Literal["thread", "process"] = "thread",
+        isolation: Literal["thread", "process", "ray"] = "thread",
+        ray_session: Callable[..., SessionHandle] | None = None,
         **session_options,
     ) -> None:
-        if isolation not in ("thread", "process"):
-            raise ConfigError(f"isolation must be 'thread' or 'process', got {isolation!r}")
+        if isolation not in ISOLATIONS:
+            raise ConfigError(f"isolation must be one of {', '.join(ISOLATIONS)}, got {isolation!r}")
         self.isolation = isolation
+        if isolation == "ray" and ray_session is None:
+            raise ConfigError("ray isolation needs the Ray session handle (ray_session)")
+        self.ray_session = ray_session
+        #: This manager's owner id towards Ray-hosted sessions (one per web server).
+        self.owner = uuid.uuid4().hex
         self.max_sessions = int(max_sessions)
         self.on_trial_end = on_trial_end
         self.idle_timeout_s = float(idle_timeout_s)
@@ -83,7 +102,8 @@ class SessionManager:
             self._sessions.clear()
             self._idle_since.clear()
         for session in sessions:
-            session.stop()
+            # A Ray-hosted session another web server also serves carries on there.
+            getattr(session, "leave", session.stop)()
         if self._executor is not None:
             self._executor.shutdown(wait=True)
             self._executor = None
@@ -112,14 +132,18 @@ class SessionManager:
             if session is not None:  # its thread or process died: replace it
                 self._sessions.pop(key)
                 self._idle_since.pop(key, None)
-            if len(self._sessions) >= self.max_sessions:
+            if self.isolation != "ray" and len(self._sessions) >= self.max_sessions:
                 raise SessionLimitError(
                     f"all {self.max_sessions} live-session slots are in use; try again in a few minutes"
                 )
             if self._executor is None:
                 self.start()
             merged = {**self.session_options, **options}
-            factory = SessionProcess if self.isolation == "process" else LiveSession
+            if self.isolation == "ray":
+                factory = functools.partial(self.ray_session, owner=self.owner)
+            else:
+                factory = SessionProcess if self.isolation == "process" else LiveSession
+                merged.pop("on_lost", None)
             session = factory(
                 key,
                 on_trial_end=on_trial_end or self.on_trial_end,
@@ -127,7 +151,13 @@ class SessionManager:
                 **merged,
             )
             self._sessions[key] = session
-        session.start()
+        try:
+            session.start()
+        except BaseException:
+            with self._lock:
+                if self._sessions.get(key) is session:
+                    self._sessions.pop(key)
+            raise
         return session
 
     def destroy(self, key: str) -> None:

@@ -68,7 +68,16 @@ def client_message_type(data: bytes) -> str | None:
     return kind if isinstance(kind, str) else None
 
 
-async def relay_viewer(websocket: WebSocket, port: int) -> None:
+def accepted_client_frame(message: dict) -> bytes | None:
+    """The bytes of a browser→viser websocket message that may reach viser (a message type in
+    :data:`ALLOWED_CLIENT_MESSAGES`, at most :data:`MAX_CLIENT_FRAME_BYTES`), else None."""
+    data = message.get("bytes")
+    if data is None or len(data) > MAX_CLIENT_FRAME_BYTES:
+        return None
+    return data if client_message_type(data) in ALLOWED_CLIENT_MESSAGES else None
+
+
+async def relay_viewer(websocket: WebSocket, port: int | None) -> None:
     """Accept ``websocket`` and relay it to the viser server on ``127.0.0.1:port`` until closed.
 
     Everything viser sends reaches the browser; of what the browser sends, only the message types
@@ -76,13 +85,16 @@ async def relay_viewer(websocket: WebSocket, port: int) -> None:
 
     Args:
         websocket: The browser's connection, already authorised, not yet accepted.
-        port: The session's viser port.
+        port: The session's viser port; None (nothing loaded yet) closes the websocket.
     """
     import websockets.asyncio.client
     import websockets.exceptions
     from websockets.typing import Subprotocol
 
     protocol = viser_subprotocol(websocket)
+    if port is None:
+        await websocket.close(code=1013, reason="no scene to show")
+        return
     try:
         upstream = await websockets.asyncio.client.connect(
             f"ws://127.0.0.1:{port}",
@@ -102,10 +114,8 @@ async def relay_viewer(websocket: WebSocket, port: int) -> None:
             message = await websocket.receive()
             if message["type"] == "websocket.disconnect":
                 return
-            data = message.get("bytes")
-            if data is None or len(data) > MAX_CLIENT_FRAME_BYTES:
-                continue
-            if client_message_type(data) in ALLOWED_CLIENT_MESSAGES:
+            data = accepted_client_frame(message)
+            if data is not None:
                 await upstream.send(data)
 
     async def viser_to_browser() -> None:

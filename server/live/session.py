@@ -221,6 +221,11 @@ class LiveSession:
     def connected(self) -> bool:
         return self._connections > 0
 
+    def claim_input(self) -> bool:
+        """The newest input connection takes over: a running trial (which ran under an earlier
+        connection) is interrupted; True if one was."""
+        return self.interrupt_trial("disconnect")
+
     # ---------------------------------------------------------------------------------------------
     # Trial control.
 
@@ -398,6 +403,12 @@ class LiveSession:
 
     def stream_stats(self) -> StreamStats:
         return StreamStats() if self.streamer is None else self.streamer.stats
+
+    async def serve_viewer(self, websocket) -> None:
+        """Relay an authorised browser websocket to this session's viser server."""
+        from server.live.proxy import relay_viewer
+
+        await relay_viewer(websocket, self.viewer_port)
 
     def counters(self) -> dict[str, Any]:
         """The session's running counts, all taken at one instant (for dashboards and benchmarks).

@@ -370,6 +370,10 @@ class SessionProcess:
     def connected(self) -> bool:
         return self._connections > 0
 
+    def claim_input(self) -> bool:
+        """The newest input connection takes over: a running trial is interrupted; True if one was."""
+        return self.interrupt_trial("disconnect")
+
     def start_trial(self) -> None:
         self._call("start_trial")
 
@@ -400,6 +404,12 @@ class SessionProcess:
 
     def viewer_clients(self) -> int:
         return int(self._counters.get("viewer_clients", 0))
+
+    async def serve_viewer(self, websocket) -> None:
+        """Relay an authorised browser websocket to the child's viser server (on this machine's loopback)."""
+        from server.live.proxy import relay_viewer
+
+        await relay_viewer(websocket, self.viewer_port)
 
     def stream_stats(self) -> StreamStats:
         stats = StreamStats()

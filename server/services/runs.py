@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import math
 import re
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any, NamedTuple
 
@@ -427,25 +427,56 @@ def interrupt_trial(db: Session, trial: Trial, *, timing: Mapping[str, Any] | No
     return trial
 
 
-def interrupt_abandoned(db: Session) -> list[Trial]:
+def _flag_interrupted(db: Session, trial: Trial, reason: str, now) -> None:  # noqa: ANN001 (a datetime)
+    """Flag a running attempt whose session is gone as interrupted, with the trial time of its last
+    stored tick as its duration."""
+    last_tick = db.scalar(select(func.max(TickBatch.t_end)).where(TickBatch.trial_id == trial.id))
+    trial.status = "interrupted"
+    trial.end_reason = reason
+    trial.duration_s = float(last_tick or 0.0)
+    trial.ended_at = now
+
+
+def interrupt_abandoned(db: Session, *, still_running: Callable[[int], bool] | None = None) -> list[Trial]:
     """At server start: flag every attempt still ``running`` (its server stopped without ending it,
     by a crash or a kill) as interrupted, with the trial time of its last stored tick as its
     duration, and end the visits left open. Returns the flagged attempts.
 
-    Only for a server's start: no live session of this database may be running."""
+    Args:
+        still_running: For sessions that outlive a web server (Ray-hosted ones): given a
+            participant id, whether that participant's live session still runs somewhere; their
+            attempts and visits are left alone. Without it, no live session of this database may
+            be running."""
     with committing(db):
         now = utcnow()
-        flagged = list(db.scalars(select(Trial).where(Trial.status == "running").order_by(Trial.id)))
+        running = list(db.scalars(select(Trial).where(Trial.status == "running").order_by(Trial.id)))
+        keep = {t.participant_id for t in running if still_running is not None and still_running(t.participant_id)}
+        flagged = [trial for trial in running if trial.participant_id not in keep]
         for trial in flagged:
-            last_tick = db.scalar(select(func.max(TickBatch.t_end)).where(TickBatch.trial_id == trial.id))
-            trial.status = "interrupted"
-            trial.end_reason = "server_stop"
-            trial.duration_s = float(last_tick or 0.0)
-            trial.ended_at = now
+            _flag_interrupted(db, trial, "server_stop", now)
         for visit in db.scalars(select(Visit).where(Visit.ended_at.is_(None))):
+            if still_running is not None and (visit.participant_id in keep or still_running(visit.participant_id)):
+                continue
             visit.ended_at = now
             visit.end_reason = "server_stop"
     return flagged
+
+
+def interrupt_lost(db: Session, trial_id: int, *, reason: str = "node_lost") -> Trial:
+    """Flag a running attempt whose live session was lost (its node died) as interrupted, with the
+    trial time of its last stored tick as its duration; what was stored stays. A no-op for an
+    attempt that has ended."""
+    with committing(db):
+        trial = _lock_trial(db, trial_id)
+        if trial.status == "running":
+            _flag_interrupted(db, trial, reason, utcnow())
+    return trial
+
+
+def running_trial(db: Session, participant_id: int) -> Trial | None:
+    """The participant's attempt that is running now, if one is (there is at most one)."""
+    return db.scalar(select(Trial).where(Trial.participant_id == participant_id, Trial.status == "running")
+                     .order_by(Trial.id.desc()).limit(1))
 
 
 def trial_by_id(db: Session, trial_id: int) -> Trial:

@@ -40,22 +40,39 @@ async def web_lifespan(app: FastAPI, *, max_sessions: int | None = None) -> Asyn
             the settings' ``max_live_sessions``.
 
     Each session runs in a process of its own (``app.state.live_isolation = "thread"`` keeps them
-    in the server's process, which holds fewer sessions at 100 Hz).
+    in the server's process, which holds fewer sessions at 100 Hz). With the settings'
+    ``ray_address`` (``serve --ray``), each runs in a Ray actor on the cluster instead, and the
+    cluster's room bounds them.
     """
     from server.live.manager import SessionManager
     from server.web.runtime import WebRuntime
 
+    settings = app.state.settings
     if max_sessions is None:
-        max_sessions = int(getattr(app.state, "max_live_sessions", app.state.settings.max_live_sessions))
+        max_sessions = int(getattr(app.state, "max_live_sessions", settings.max_live_sessions))
     isolation = getattr(app.state, "live_isolation", "process")
-    manager = SessionManager(max_sessions=max_sessions, isolation=isolation)
+    leave_cluster, ray_session = None, None
+    if settings.ray_address or isolation == "ray":
+        import functools
+
+        from server.cluster.sessions import RaySession, join_cluster
+
+        if settings.ray_address:
+            leave_cluster = await run_in_threadpool(join_cluster, settings.ray_address)
+        isolation = "ray"
+        ray_session = functools.partial(
+            RaySession, namespace=settings.ray_namespace, resources=settings.ray_session_resources,
+        )
+    manager = SessionManager(max_sessions=max_sessions, isolation=isolation, ray_session=ray_session)
     manager.start()
     app.state.live = manager
-    app.state.web = WebRuntime(app.state.settings, app.state.session_factory, manager)
+    app.state.web = WebRuntime(settings, app.state.session_factory, manager)
     try:
         yield
     finally:
         await run_in_threadpool(manager.stop)
+        if leave_cluster is not None:
+            leave_cluster()
 
 
 __all__ = ["include_web", "web_lifespan"]

@@ -35,7 +35,6 @@ from starlette.websockets import WebSocketState
 
 from server.kernel.errors import TeleopStudyError
 from server.live.manager import SessionLimitError
-from server.live.proxy import relay_viewer
 from server.live.snapshot import SessionSnapshot
 from server.protocols import SurveyAnswerError, get_instrument
 from server.services import participation as flow  # the participant-flow use cases
@@ -394,11 +393,7 @@ async def viewer_socket(websocket: WebSocket, token: str) -> None:
     except (LookupError, SessionLimitError, TeleopStudyError):
         await websocket.close(code=1013, reason="no scene to show")
         return
-    port = binding.session.viewer_port
-    if port is None:
-        await websocket.close(code=1013, reason="no scene to show")
-        return
-    await relay_viewer(websocket, port)
+    await binding.session.serve_viewer(websocket)
 
 
 # ---- the input channel ---------------------------------------------------------------------------
@@ -436,7 +431,7 @@ async def input_socket(websocket: WebSocket, token: str) -> None:
     previous = binding.socket
     binding.socket = websocket
     session.connect()
-    if session.interrupt_trial("disconnect"):
+    if session.claim_input():
         binding = await runtime.ensure_session(participant)  # a fresh attempt at the same step
     if previous is not None and previous.client_state == WebSocketState.CONNECTED:
         with contextlib.suppress(Exception):
@@ -479,9 +474,19 @@ def participant_status(snapshot: SessionSnapshot, input_lost: bool, *, observe: 
     return status
 
 
+#: What a participant reads when their live session was lost (its cluster node died).
+SESSION_LOST = ("The simulation of this trial stopped unexpectedly. What you did so far is saved. "
+                "Press Try again to repeat the trial.")
+
+
 async def _send_status(websocket: WebSocket, runtime: WebRuntime, binding: ParticipantBinding, *, observe: bool) -> None:
     last = None
     while True:
+        if not binding.session.alive:
+            # The page offers to try again: its reload starts the step again on a session that runs.
+            await websocket.send_text(json.dumps({"type": "lost", "message": SESSION_LOST}))
+            await websocket.close(code=1012, reason="live session lost")
+            return
         snapshot = binding.session.snapshot()
         sample = binding.session.input.sample()
         status = participant_status(

@@ -102,13 +102,22 @@ class WebRuntime:
         """
         binding = self.binding(participant.id)
         if binding is None:
-            session = self.manager.get_or_create(
+            options = {"on_lost": self._lost_callback(participant.id)} if self.manager.isolation == "ray" else {}
+            session = await run_in_threadpool(
+                self.manager.get_or_create,
                 participant_session_key(participant.id),
                 on_trial_end=self._store_callback(participant.id),
                 on_ticks=self._ticks_callback(participant.id),
                 observe=bool(participant.simulated),  # the observation a simulated participant acts on
+                **options,
             )
-            binding = self.bindings.setdefault(participant.id, ParticipantBinding(participant.id, session))
+            binding = self.bindings.get(participant.id)
+            if binding is None or binding.session is not session:
+                binding = self.bindings[participant.id] = ParticipantBinding(participant.id, session)
+                if session.snapshot().state == "running":
+                    # A session another web server ran (or this one before a restart): its running
+                    # attempt is the participant's running trial row.
+                    binding.trial_id = await run_in_threadpool(self._running_trial_id, participant.id)
         async with binding.lock:
             view, attempt = await run_in_threadpool(self._view_and_attempt, participant.id)
             step = view.step
@@ -165,6 +174,29 @@ class WebRuntime:
                 binding.trial_id = None
                 await run_in_threadpool(self._interrupt_stored, trial_id)
                 raise
+
+    def _running_trial_id(self, participant_id: int) -> int | None:
+        with self.session_factory() as db:
+            trial = runs.running_trial(db, participant_id)
+            return None if trial is None else trial.id
+
+    def _lost_callback(self, participant_id: int) -> Callable[[SessionHandle], None]:
+        def lost(session: SessionHandle) -> None:
+            """The session's node died: its running attempt is interrupted with the ticks stored so
+            far; the participant's next load starts a new session on a node that is up."""
+            binding = self.bindings.get(participant_id)
+            trial_id = binding.trial_id if binding is not None and binding.session is session else None
+            if trial_id is None:
+                return
+            binding.trial_id = None
+            participation.until_saved(lambda: self._interrupt_lost(trial_id))
+            log.warning("participant %s: live session lost mid-trial; attempt %s interrupted", participant_id, trial_id)
+
+        return lost
+
+    def _interrupt_lost(self, trial_id: int) -> None:
+        with self.session_factory() as db:
+            runs.interrupt_lost(db, trial_id)
 
     def _interrupt_stored(self, trial_id: int) -> None:
         with self.session_factory() as db:

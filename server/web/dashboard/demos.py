@@ -8,7 +8,6 @@ from starlette.concurrency import run_in_threadpool
 from starlette.requests import HTTPConnection
 
 from server.live.manager import SessionLimitError
-from server.live.proxy import relay_viewer
 from server.live.recording import DemoRecorder
 from server.live.trial import LiveSessionError
 from server.sim.tasks import task_names
@@ -124,10 +123,10 @@ async def demos_viewer_socket(websocket: WebSocket) -> None:
         await websocket.close(code=1008)
         return
     recorder = await run_in_threadpool(_demo, websocket)
-    if recorder is None or recorder.session.viewer_port is None:
+    if recorder is None:
         await websocket.close(code=1008)
         return
-    await relay_viewer(websocket, recorder.session.viewer_port)
+    await recorder.session.serve_viewer(websocket)
 
 
 @router.websocket("/demos/input")

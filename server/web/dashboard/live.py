@@ -10,7 +10,6 @@ from fastapi.responses import JSONResponse, Response
 from starlette.concurrency import run_in_threadpool
 
 from server.live.contract import SessionHandle
-from server.live.proxy import relay_viewer
 from server.live.trial import LiveSessionError
 from server.services.enrolment import plan_of
 from server.web.dashboard.access import (
@@ -131,10 +130,10 @@ async def live_viewer_socket(websocket: WebSocket, participant_id: RowId) -> Non
         return
     allowed = await run_in_threadpool(_may_watch, websocket, participant_id)
     session = _live_session(websocket, participant_id)
-    if not allowed or session is None or session.viewer_port is None:
+    if not allowed or session is None:
         await websocket.close(code=1008)
         return
-    await relay_viewer(websocket, session.viewer_port)
+    await session.serve_viewer(websocket)
 
 
 def _may_watch(websocket: WebSocket, participant_id: int) -> bool:

@@ -45,6 +45,8 @@ let lastButtons = "";
 let lastSentAt = 0;
 let status = { state: "connecting" };
 let reconnectDelay = 500;
+// The server lost this trial's simulation: the page waits for the participant to try again.
+let sessionLost = false;
 let finished = false;
 
 // The viewer (viser's client, usually from another origin and then in a process of its own) posts
@@ -106,10 +108,14 @@ function connect() {
     if (message.type === "status") render(message.status);
     else if (message.type === "goto") location.href = message.url || nextUrl;
     else if (message.type === "error") showError(message.message);
+    else if (message.type === "lost") {
+      sessionLost = true;
+      showLost(message.message);
+    }
   });
   socket.addEventListener("close", (event) => {
     socket = null;
-    if (finished) return;
+    if (finished || sessionLost) return;
     if (event.code === 4001) {
       showError("This study is open in another window. Close this one, or reload it to continue here.");
       return;
@@ -280,6 +286,17 @@ function showEnd(end) {
     finished = true;
     location.href = nextUrl;
   };
+}
+
+function showLost(text) {
+  overlay.hidden = false;
+  introCard.hidden = true;
+  endCard.hidden = false;
+  endTitle.textContent = "Trial interrupted";
+  endText.textContent = text;
+  endContinue.textContent = "Try again";
+  endContinue.disabled = false;
+  endContinue.onclick = () => location.reload();
 }
 
 function showError(text) {
