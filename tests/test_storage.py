@@ -35,6 +35,7 @@ from server.storage.tables import (
     SurveySubmission,
     TickBatch,
     Trial,
+    Visit,
 )
 from server.storage.ticks import TickBatchError, decode_batch, encode_batch
 
@@ -370,6 +371,37 @@ def test_interrupted_trial_is_kept_flagged_and_repeated(db, demo_study):
     with pytest.raises(StepOrderError, match="was interrupted; start the step again"):
         runs.end_trial(db, crashed, end_reason="success", duration_s=1.0, outcome="complete")
     assert runs.progress(db, participant).next_step.key == "b1.c1.test.1"
+
+
+def test_a_start_beside_running_sessions_flags_only_the_abandoned_attempts(db, demo_study):
+    """With sessions that outlive a web server (Ray actors), a server's start spares the attempts
+    whose session still runs; a lost session's attempt is flagged with its last stored tick."""
+    study = demo_study(db)
+    people = [enrolment.participant_by_token(db, e.token)
+              for e in enrolment.enroll(db, study, 3, actor="test", base_url="http://x")]
+    trials = []
+    for i, participant in enumerate(people):
+        runs.complete_step(db, participant, "consent", idempotency_key=f"k-consent-{i}")
+        runs.complete_step(db, participant, "instructions", idempotency_key=f"k-instructions-{i}")
+        visit = runs.open_visit(db, participant)
+        trials.append(runs.begin_trial(db, participant, "practice.1", idempotency_key=f"k-trial-{i}", visit_id=visit.id))
+    runs.append_ticks(db, trials[2], 0, {"t": np.array([0.01, 0.02, 1.5])})
+    assert runs.running_trial(db, people[0].id).id == trials[0].id
+    running = {people[0].id}
+    flagged = runs.interrupt_abandoned(db, still_running=lambda pid: pid in running)
+    assert sorted(t.id for t in flagged) == [trials[1].id, trials[2].id]
+    db.expire_all()
+    assert [(t.status, t.end_reason) for t in trials] == [
+        ("running", None), ("interrupted", "server_stop"), ("interrupted", "server_stop")]
+    open_visits = db.scalars(select(Visit.participant_id).where(Visit.ended_at.is_(None))).all()
+    assert open_visits == [people[0].id]
+    # The running session's node is lost later: flagged with the trial time of its last stored tick.
+    runs.append_ticks(db, trials[0], 0, {"t": np.array([0.01, 0.02, 2.25])})
+    runs.interrupt_lost(db, trials[0].id)
+    db.expire_all()
+    assert (trials[0].status, trials[0].end_reason, trials[0].duration_s) == ("interrupted", "node_lost", 2.25)
+    assert runs.running_trial(db, people[0].id) is None
+    assert runs.interrupt_lost(db, trials[0].id).end_reason == "node_lost"  # a no-op the second time
 
 
 def test_withdrawn_participant_is_refused(db, demo_study):

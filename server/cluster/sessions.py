@@ -81,9 +81,10 @@ POLL_WAIT_S = 0.1
 #: An owner (web server) not heard from for this long has gone, in [s] (a live one polls every
 #: :data:`POLL_WAIT_S` or so).
 OWNER_TIMEOUT_S = 1.0
-#: The input connections of an owner gone this long are dropped, in [s]. Longer than a page takes
-#: to reconnect to another web server; meanwhile the input watchdog holds the arm, and a trial
-#: without input for the session's ``interrupt_after_s`` is interrupted as usual.
+#: The input connections of an owner gone this long are dropped, in [s]: the time a participant has
+#: to reconnect to another web server. Meanwhile the input watchdog holds the arm still, and a
+#: running trial is interrupted for lost input only after this long (instead of the session's
+#: ``interrupt_after_s``).
 STALE_CONNECTIONS_S = 10.0
 #: An actor polled by no web server for this long stops itself, in [s].
 ORPHAN_TIMEOUT_S = 120.0
@@ -201,6 +202,7 @@ class SessionActor:
             **options,
         )
         self.session.start()
+        self._interrupt_after_s = self.session.interrupt_after_s
         self._last_poll = time.monotonic()
         threading.Thread(target=self._watch_owners, name="session-owners", daemon=True).start()
 
@@ -215,13 +217,18 @@ class SessionActor:
         return owner is not None and now - self._seen.get(owner, -1e9) < OWNER_TIMEOUT_S
 
     def _watch_owners(self) -> None:
-        """Drop the input connections of owners that stopped polling; stop when orphaned."""
+        """While the web server holding the input has gone, give the participant time to reconnect
+        to another; drop its connections once stale; stop when orphaned."""
         while True:
-            time.sleep(0.5)
+            time.sleep(0.25)
             now = time.monotonic()
             with self._lock:
-                for owner in [o for o, n in self._connections.items()
-                              if n and now - self._seen.get(o, -1e9) > STALE_CONNECTIONS_S]:
+                holders = [o for o, n in self._connections.items() if n]
+                failing_over = bool(holders) and not any(self._owner_alive(o, now) for o in holders)
+                self.session.interrupt_after_s = (
+                    max(self._interrupt_after_s, STALE_CONNECTIONS_S) if failing_over else self._interrupt_after_s
+                )
+                for owner in [o for o in holders if now - self._seen.get(o, -1e9) > STALE_CONNECTIONS_S]:
                     self._drop_connections(owner)
             if now - self._last_poll > ORPHAN_TIMEOUT_S:
                 log.warning("session %s: no web server for %.0f s, stopping", self.session.session_id, ORPHAN_TIMEOUT_S)

@@ -215,9 +215,11 @@ def complete_step(db: Session, participant: Participant, step_key: str, *, idemp
     return completion
 
 
-def open_visit(db: Session, participant: Participant) -> Visit:
+def open_visit(db: Session, participant: Participant, *, carried_on: int | None = None) -> Visit:
     """Start a participant's visit. Earlier open visits end (``superseded``) and any trial still
-    running is marked ``interrupted``, so its step will be repeated."""
+    running is marked ``interrupted``, so its step will be repeated; except ``carried_on``, the id
+    of an attempt whose live session runs on into this visit (its web server died and the
+    participant reconnected to another, see :mod:`server.cluster.sessions`)."""
     with committing(db):
         participant = _lock_participant(db, participant.id)
         now = utcnow()
@@ -229,8 +231,9 @@ def open_visit(db: Session, participant: Participant) -> Visit:
             old.ended_at = now
             old.end_reason = "superseded"
         for trial in db.scalars(select(Trial).where(Trial.participant_id == participant.id, Trial.status == "running")):
-            trial.status = "interrupted"
-            trial.ended_at = now
+            if trial.id != carried_on:
+                trial.status = "interrupted"
+                trial.ended_at = now
         visit = Visit(participant_id=participant.id)
         db.add(visit)
         participant.last_seen_at = now

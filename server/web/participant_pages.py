@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import functools
 import json
 import logging
 import math
@@ -436,7 +437,10 @@ async def input_socket(websocket: WebSocket, token: str) -> None:
     if previous is not None and previous.client_state == WebSocketState.CONNECTED:
         with contextlib.suppress(Exception):
             await previous.close(code=4001, reason="opened in another window")
-    visit_id = await run_in_threadpool(runtime.open_visit, participant.id)
+    # A trial still running here ran under a web server that has gone (a Ray-hosted session): it
+    # goes on in this visit.
+    carried_on = binding.trial_id if session.snapshot().state == "running" else None
+    visit_id = await run_in_threadpool(functools.partial(runtime.open_visit, participant.id, carried_on=carried_on))
     binding.visit_id = visit_id
 
     # Simulated participants (pilot runs) also receive the observation that replaces the scene.

@@ -261,10 +261,11 @@ class WebRuntime:
 
     # ---------------------------------------------------------------------------------------------
 
-    def open_visit(self, participant_id: int) -> int:
+    def open_visit(self, participant_id: int, *, carried_on: int | None = None) -> int:
+        """A new visit; ``carried_on`` is a running attempt that goes on in it (see :func:`runs.open_visit`)."""
         with self.session_factory() as db:
             participant = db.get(Participant, participant_id)
-            return runs.open_visit(db, participant).id
+            return runs.open_visit(db, participant, carried_on=carried_on).id
 
     def close_visit(self, visit_id: int) -> None:
         with self.session_factory() as db:
