@@ -175,8 +175,13 @@ def test_a_ray_session_runs_a_trial_and_hands_on_its_ticks_and_result(cluster):
         assert total == pytest.approx(result.duration_s * 100, abs=2)
         assert result.first_tick_batch == len(chunks)
         assert abs(q_moved - session.scene_info().q_home).max() > 0.01, "the input did not move the arm"
+        # Stopping the handle mid-trial (the web server stops) still stores the interrupted attempt.
+        session.load(SPEC)
+        session.start_trial()
+        wait_for(lambda: session.snapshot().state == "running", what="the second trial to run")
     finally:
         session.stop()
+    assert [r.interruption for r in results] == [None, "server_stop"]
     assert not session_exists("trial", "handle")
 
 
