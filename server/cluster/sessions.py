@@ -490,6 +490,8 @@ class RaySession:
         self.input = RayInput(self, float(options.get("watchdog_s", 0.1)))
         self.viewer_port: int | None = None  # the viewer is reached through the actor (serve_viewer)
         self.node_id: str | None = None
+        #: The ``end_reason`` of an attempt this session's loss interrupts.
+        self.lost_reason = "node_lost"
         self.joined = False
         self._actor = None
         self._spec: TrialSpec | None = None

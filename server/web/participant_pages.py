@@ -478,7 +478,7 @@ def participant_status(snapshot: SessionSnapshot, input_lost: bool, *, observe: 
     return status
 
 
-#: What a participant reads when their live session was lost (its cluster node died).
+#: What a participant reads when their live session was lost (its process crashed or its cluster node died).
 SESSION_LOST = ("The simulation of this trial stopped unexpectedly. What you did so far is saved. "
                 "Press Try again to repeat the trial.")
 
@@ -488,6 +488,10 @@ async def _send_status(websocket: WebSocket, runtime: WebRuntime, binding: Parti
     while True:
         if not binding.session.alive:
             # The page offers to try again: its reload starts the step again on a session that runs.
+            # A session that reports its own loss (a Ray-hosted one, after storing what it had
+            # received) has its attempt flagged through that report.
+            if getattr(binding.session, "on_lost", None) is None:
+                await run_in_threadpool(runtime.session_lost, binding)
             await websocket.send_text(json.dumps({"type": "lost", "message": SESSION_LOST}))
             await websocket.close(code=1012, reason="live session lost")
             return

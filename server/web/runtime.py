@@ -182,21 +182,28 @@ class WebRuntime:
 
     def _lost_callback(self, participant_id: int) -> Callable[[SessionHandle], None]:
         def lost(session: SessionHandle) -> None:
-            """The session's node died: its running attempt is interrupted with the ticks stored so
-            far; the participant's next load starts a new session on a node that is up."""
             binding = self.bindings.get(participant_id)
-            trial_id = binding.trial_id if binding is not None and binding.session is session else None
-            if trial_id is None:
-                return
-            binding.trial_id = None
-            participation.until_saved(lambda: self._interrupt_lost(trial_id))
-            log.warning("participant %s: live session lost mid-trial; attempt %s interrupted", participant_id, trial_id)
+            if binding is not None and binding.session is session:
+                self.session_lost(binding)
 
         return lost
 
-    def _interrupt_lost(self, trial_id: int) -> None:
+    def session_lost(self, binding: ParticipantBinding) -> None:
+        """``binding``'s session died (its process crashed, or its cluster node was lost): its running
+        attempt is stored as interrupted with the ticks stored so far (``end_reason`` the session's
+        ``lost_reason``: ``node_lost`` for a Ray node, else ``session_lost``). The participant's next
+        load starts a new session."""
+        trial_id, binding.trial_id = binding.trial_id, None
+        if trial_id is None:
+            return
+        reason = getattr(binding.session, "lost_reason", "session_lost")
+        participation.until_saved(lambda: self._interrupt_lost(trial_id, reason))
+        log.warning("participant %s: live session lost mid-trial (%s); attempt %s interrupted",
+                    binding.participant_id, reason, trial_id)
+
+    def _interrupt_lost(self, trial_id: int, reason: str) -> None:
         with self.session_factory() as db:
-            runs.interrupt_lost(db, trial_id)
+            runs.interrupt_lost(db, trial_id, reason=reason)
 
     def _interrupt_stored(self, trial_id: int) -> None:
         with self.session_factory() as db:

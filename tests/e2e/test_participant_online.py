@@ -451,3 +451,48 @@ def test_the_final_page_says_done_instead_of_repeating_the_last_step(site, brows
         assert page.locator("#progress-text").inner_text() == "All 11 steps done"
     finally:
         context.close()
+
+
+def test_a_session_that_dies_mid_trial_is_explained_and_tried_again(site, browser):
+    """The participant's simulation process is killed mid-trial (as a cluster node can die): the
+    attempt is stored as interrupted with the ticks stored so far, the page says so and waits, and
+    Try again starts the step afresh in a new session."""
+    import time
+
+    from sqlalchemy import select
+
+    from server.services.enrolment import participant_by_token
+    from server.storage.tables import TickBatch, Trial
+
+    app, server, people = site
+    person = people[5]
+    complete_page_steps(server.url, person.token)
+    context, page, session = open_trial(browser, f"{server.url}/p/{person.token}", (900, 600),
+                                        session_getter(app, person.token))
+    try:
+        page.evaluate("window.__pad.setAxes(0.0, -1.0)")
+        with app.state.session_factory() as db:
+            participant_id = participant_by_token(db, person.token).id
+
+        def stored_ticks() -> int:
+            with app.state.session_factory() as db:
+                return sum(db.scalars(select(TickBatch.n_ticks).join(Trial, Trial.id == TickBatch.trial_id)
+                                      .where(Trial.participant_id == participant_id)))
+
+        wait_until(lambda: stored_ticks() >= 100, timeout_s=30, message="a second of ticks stored")
+        session._process.kill()  # the simulation dies
+        until_js(page, "document.getElementById('end-title').textContent === 'Trial interrupted'")
+        assert "What you did so far is saved" in page.inner_text("#end-text")
+        assert page.inner_text("#end-continue") == "Try again"
+        with app.state.session_factory() as db:
+            trial = db.scalars(select(Trial).where(Trial.participant_id == participant_id)).one()
+            assert (trial.status, trial.end_reason) == ("interrupted", "session_lost")
+            assert trial.duration_s >= 1.0
+        time.sleep(1.5)  # the page waits for the participant rather than reconnecting on its own
+        assert page.inner_text("#end-title") == "Trial interrupted"
+        page.click("#end-continue")
+        until_js(page, "!document.getElementById('intro-start').disabled", timeout_s=120)
+        fresh = session_getter(app, person.token)()
+        assert fresh is not session and fresh.alive and fresh.snapshot().state == "ready"
+    finally:
+        context.close()
