@@ -115,6 +115,26 @@ def stored_ticks(session_factory, trial_id: int) -> tuple[int, float]:
         return sum(b.n_ticks for b in batches), max((b.t_end for b in batches), default=0.0)
 
 
+def closed_code(ws, timeout_s: float = 30.0) -> int | None:
+    """The close code of a test client's websocket once the server closes it (its messages until
+    then are read and dropped); None if it stays open for ``timeout_s``."""
+    from starlette.websockets import WebSocketDisconnect
+
+    code: list[int] = []
+
+    def read() -> None:
+        try:
+            while True:
+                ws.receive_json()
+        except WebSocketDisconnect as closed:
+            code.append(closed.code)
+
+    reader = threading.Thread(target=read, daemon=True)
+    reader.start()
+    reader.join(timeout_s)
+    return code[0] if code else None
+
+
 # ---- sessions on the cluster ---------------------------------------------------------------------
 
 
@@ -384,3 +404,35 @@ def test_a_node_lost_mid_trial_interrupts_the_attempt_and_the_participant_resume
         assert [t[:3] for t in trials_of(app.state.session_factory, participant_id)] == [
             (1, "interrupted", "node_lost"), (2, "completed", "participant")]
     cluster.remove_node(spare)
+
+
+def test_a_second_window_on_another_web_server_takes_over_as_on_one_server(cluster, tmp_path):
+    """Both web servers alive: a window opened through B interrupts the trial running under A's
+    window (kept, flagged, repeated) and A's window is told it is open elsewhere."""
+    settings = make_settings(tmp_path, ray_namespace="windows")
+    app_a, app_b = ray_app(settings), ray_app(settings)
+    with TestClient(app_a) as client_a, TestClient(app_b) as client_b:
+        (person,) = create_study(app_a, PROTOCOL, 1, "http://testserver")
+        pass_intro(client_a, person.token)
+        with client_a.websocket_connect(f"/p/{person.token}/input", headers=ORIGIN) as ws_a:
+            status_until(ws_a, lambda s: s["state"] == "ready", timeout_s=60)
+            ws_a.send_text(encode_input(1, (0, 0), start=True))
+            ws_a.send_text(encode_input(2, (0, 0)))
+            status_until(ws_a, lambda s: s["state"] == "running")
+            with client_b.websocket_connect(f"/p/{person.token}/input", headers=ORIGIN) as ws_b:
+                status = status_until(ws_b, lambda s: s["state"] == "ready", timeout_s=60)
+                assert status["key"] == "practice.1"
+                assert closed_code(ws_a) == 4001
+                with app_b.state.session_factory() as db:
+                    participant_id = participant_by_token(db, person.token).id
+                assert [t[:2] for t in trials_of(app_b.state.session_factory, participant_id)] == [(1, "interrupted")]
+                ws_b.send_text(encode_input(1, (0, 0), start=True))
+                ws_b.send_text(encode_input(2, (0, 0)))
+                status_until(ws_b, lambda s: s["state"] == "running")
+                for seq in range(3, 20):
+                    ws_b.send_text(encode_input(seq, (0.0, 1.0)))
+                    time.sleep(0.02)
+                ws_b.send_text(encode_input(20, (0, 0), start=True))
+                status_until(ws_b, lambda s: s.get("last_end", {}).get("saved"))
+        assert [t[:2] for t in trials_of(app_b.state.session_factory, participant_id)] == [
+            (1, "interrupted"), (2, "completed")]

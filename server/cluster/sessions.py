@@ -189,6 +189,8 @@ class SessionActor:
         self._seq = itertools.count()
         self._changed = threading.Condition()
         self._owner: str | None = None
+        #: The owner whose input connection opened last (the participant's window in charge).
+        self._input_owner: str | None = None
         self._seen: dict[str, float] = {}
         self._connections: collections.Counter[str] = collections.Counter()
         self._input_seq: dict[str, int] = {}
@@ -246,6 +248,7 @@ class SessionActor:
         return {
             "snapshot": self.session.snapshot(), "counters": counters,
             "connections": sum(self._connections.values()), "owner": self._owner,
+            "input_owner": self._input_owner,
         }
 
     @ray.method(concurrency_group="poll")
@@ -296,7 +299,7 @@ class SessionActor:
         """An input connection of ``owner`` opened: it becomes the owner."""
         with self._lock:
             self._seen[owner] = time.monotonic()
-            self._owner = owner
+            self._owner = self._input_owner = owner
             self._connections[owner] += 1
             self.session.connect()
         return self.session.snapshot()
@@ -499,6 +502,7 @@ class RaySession:
         self._snapshot: SessionSnapshot = IDLE
         self._counters: dict[str, Any] = {}
         self._remote_connections = 0
+        self._input_owner: str | None = None
         self._connections = 0
         self._local_error: str | None = None
         self._after = -1
@@ -639,6 +643,7 @@ class RaySession:
         self._snapshot = state["snapshot"]
         self._counters = state["counters"]
         self._remote_connections = int(state["connections"])
+        self._input_owner = state.get("input_owner")
 
     def _poll(self) -> None:
         failures = 0
@@ -773,6 +778,12 @@ class RaySession:
         except LiveSessionError:
             return False
         return bool(interrupted)
+
+    @property
+    def input_elsewhere(self) -> bool:
+        """Whether the participant's input connected to the session through another web server
+        after this one's (a second window): this web server's input sockets should close."""
+        return self._connections > 0 and self._input_owner not in (None, self.owner)
 
     @property
     def connected(self) -> bool:

@@ -495,6 +495,10 @@ async def _send_status(websocket: WebSocket, runtime: WebRuntime, binding: Parti
             await websocket.send_text(json.dumps({"type": "lost", "message": SESSION_LOST}))
             await websocket.close(code=1012, reason="live session lost")
             return
+        if getattr(binding.session, "input_elsewhere", False):
+            # The participant opened the study in another window, served by another web server.
+            await websocket.close(code=4001, reason="opened in another window")
+            return
         snapshot = binding.session.snapshot()
         sample = binding.session.input.sample()
         status = participant_status(
