@@ -12,6 +12,7 @@ participant resumes on another node).
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import json
 import os
@@ -115,6 +116,25 @@ def stored_ticks(session_factory, trial_id: int) -> tuple[int, float]:
         return sum(b.n_ticks for b in batches), max((b.t_end for b in batches), default=0.0)
 
 
+@contextlib.contextmanager
+def trial_ready(client, app, token: str):
+    """The participant's intro passed and their input socket open on the first trial, ready:
+    yields (socket, participant id, live session)."""
+    pass_intro(client, token)
+    with client.websocket_connect(f"/p/{token}/input", headers=ORIGIN) as ws:
+        status_until(ws, lambda s: s["state"] == "ready", timeout_s=60)
+        with app.state.session_factory() as db:
+            participant_id = participant_by_token(db, token).id
+        yield ws, participant_id, app.state.web.binding(participant_id).session
+
+
+def start_trial(ws) -> None:
+    """The start button, then wait until the trial runs."""
+    ws.send_text(encode_input(1, (0, 0), start=True))
+    ws.send_text(encode_input(2, (0, 0)))
+    status_until(ws, lambda s: s["state"] == "running")
+
+
 def closed_code(ws, timeout_s: float = 30.0) -> int | None:
     """The close code of a test client's websocket once the server closes it (its messages until
     then are read and dropped); None if it stays open for ``timeout_s``."""
@@ -213,11 +233,7 @@ def test_a_whole_trial_through_the_web_server_over_a_ray_hosted_session(cluster,
     app = ray_app(settings)
     with TestClient(app) as client:
         (person,) = create_study(app, PROTOCOL, 1, "http://testserver")
-        pass_intro(client, person.token)
-        with client.websocket_connect(f"/p/{person.token}/input", headers=ORIGIN) as ws:
-            status_until(ws, lambda s: s["state"] == "ready", timeout_s=60)
-            participant_id = next(iter(app.state.web.bindings))
-            session = app.state.web.binding(participant_id).session
+        with trial_ready(client, app, person.token) as (ws, participant_id, session):
             assert isinstance(session, RaySession) and session.node_id in alive_nodes()
             # The viewer reaches the actor's loopback viser server only through the web server:
             # the scene comes down, the camera report goes up (viser then counts the viewer).
@@ -334,7 +350,7 @@ def test_a_second_web_server_reaches_the_session_and_a_dead_first_one_does_not_e
         # The participant's page reconnects, now to web server B: the same session, the trial on.
         with client_b.websocket_connect(f"/p/{person.token}/input", headers=ORIGIN) as ws:
             status = status_until(ws, lambda s: s["state"] in ("running", "ended", "ready"), timeout_s=30)
-            assert status["state"] == "running", status
+            assert status["state"] == "running", status.get("last_end")
             binding = app_b.state.web.binding(participant_id)
             assert binding.session.joined and binding.trial_id is not None
             seq = 10_000
@@ -362,15 +378,9 @@ def test_a_node_lost_mid_trial_interrupts_the_attempt_and_the_participant_resume
     app = ray_app(settings)
     with TestClient(app) as client:
         (person,) = create_study(app, PROTOCOL, 1, "http://testserver")
-        pass_intro(client, person.token)
-        with client.websocket_connect(f"/p/{person.token}/input", headers=ORIGIN) as ws:
-            status_until(ws, lambda s: s["state"] == "ready", timeout_s=60)
-            participant_id = next(iter(app.state.web.bindings))
-            first = app.state.web.binding(participant_id).session
+        with trial_ready(client, app, person.token) as (ws, participant_id, first):
             assert first.node_id == doomed.node_id
-            ws.send_text(encode_input(1, (0, 0), start=True))
-            ws.send_text(encode_input(2, (0, 0)))
-            status_until(ws, lambda s: s["state"] == "running")
+            start_trial(ws)
             started, seq = time.monotonic(), 3
             while time.monotonic() - started < 2.3:
                 seq += 1
@@ -413,22 +423,14 @@ def test_a_second_window_on_another_web_server_takes_over_as_on_one_server(clust
     app_a, app_b = ray_app(settings), ray_app(settings)
     with TestClient(app_a) as client_a, TestClient(app_b) as client_b:
         (person,) = create_study(app_a, PROTOCOL, 1, "http://testserver")
-        pass_intro(client_a, person.token)
-        with client_a.websocket_connect(f"/p/{person.token}/input", headers=ORIGIN) as ws_a:
-            status_until(ws_a, lambda s: s["state"] == "ready", timeout_s=60)
-            ws_a.send_text(encode_input(1, (0, 0), start=True))
-            ws_a.send_text(encode_input(2, (0, 0)))
-            status_until(ws_a, lambda s: s["state"] == "running")
+        with trial_ready(client_a, app_a, person.token) as (ws_a, participant_id, _):
+            start_trial(ws_a)
             with client_b.websocket_connect(f"/p/{person.token}/input", headers=ORIGIN) as ws_b:
                 status = status_until(ws_b, lambda s: s["state"] == "ready", timeout_s=60)
                 assert status["key"] == "practice.1"
                 assert closed_code(ws_a) == 4001
-                with app_b.state.session_factory() as db:
-                    participant_id = participant_by_token(db, person.token).id
                 assert [t[:2] for t in trials_of(app_b.state.session_factory, participant_id)] == [(1, "interrupted")]
-                ws_b.send_text(encode_input(1, (0, 0), start=True))
-                ws_b.send_text(encode_input(2, (0, 0)))
-                status_until(ws_b, lambda s: s["state"] == "running")
+                start_trial(ws_b)
                 for seq in range(3, 20):
                     ws_b.send_text(encode_input(seq, (0.0, 1.0)))
                     time.sleep(0.02)

@@ -192,6 +192,8 @@ class SessionActor:
         #: The owner whose input connection opened last (the participant's window in charge).
         self._input_owner: str | None = None
         self._seen: dict[str, float] = {}
+        #: Polls begun, by owner (a live owner begins one about every POLL_WAIT_S).
+        self._polls: collections.Counter[str] = collections.Counter()
         self._connections: collections.Counter[str] = collections.Counter()
         self._input_seq: dict[str, int] = {}
         self._viewers: dict[str, _ViewerLink] = {}
@@ -257,6 +259,7 @@ class SessionActor:
         stored by that owner, are dropped). An owner that finds the current one gone takes over."""
         now = time.monotonic()
         self._seen[owner] = now
+        self._polls[owner] += 1
         self._last_poll = now
         with self._changed:
             if self._owner is None or (self._owner != owner and not self._owner_alive(self._owner, now)):
@@ -301,7 +304,12 @@ class SessionActor:
             self._seen[owner] = time.monotonic()
             self._owner = self._input_owner = owner
             self._connections[owner] += 1
-            self.session.connect()
+            gripper = self.session.input.sample().trigger
+            self.session.connect()  # the new connection starts neutral...
+            if self.session.snapshot().state == "running":
+                # ...and a trial carried over from a web server that has gone counts its silence
+                # from now (the gripper stays as it was: a held block is not dropped).
+                self.session.input.submit(Command(gripper=gripper), received_at=time.monotonic())
         return self.session.snapshot()
 
     @ray.method(concurrency_group="calls")
@@ -317,13 +325,15 @@ class SessionActor:
         """``owner``'s newest connection takes over the input. A trial running under another live
         connection is interrupted; one whose web server has gone runs on under this one.
 
-        Whether another owner with a connection is alive is decided by whether it polls again
-        within :data:`OWNER_TIMEOUT_S` (a live one polls every :data:`POLL_WAIT_S` or so)."""
+        Whether another owner with a connection is alive is decided by whether it begins two more
+        polls within :data:`OWNER_TIMEOUT_S` (a live one polls every :data:`POLL_WAIT_S` or so; a
+        dead one can have at most one poll still queued here)."""
         asked = time.monotonic()
+        polls = dict(self._polls)
         while True:
             with self._lock:
                 others = [o for o, n in self._connections.items() if n and o != owner]
-                waiting = [o for o in others if self._seen.get(o, -1e9) <= asked]
+                waiting = [o for o in others if self._polls[o] < polls.get(o, 0) + 2]
                 if not waiting or time.monotonic() - asked > OWNER_TIMEOUT_S:
                     for other in waiting:  # not heard from since the claim: gone
                         self._drop_connections(other)

@@ -110,7 +110,7 @@ function connect() {
     else if (message.type === "error") showError(message.message);
     else if (message.type === "lost") {
       sessionLost = true;
-      showLost(message.message);
+      showError(message.message, "Trial interrupted", "Try again");
     }
   });
   socket.addEventListener("close", (event) => {
@@ -288,24 +288,13 @@ function showEnd(end) {
   };
 }
 
-function showLost(text) {
+function showError(text, title = "Cannot continue here", button = "Reload") {
   overlay.hidden = false;
   introCard.hidden = true;
   endCard.hidden = false;
-  endTitle.textContent = "Trial interrupted";
+  endTitle.textContent = title;
   endText.textContent = text;
-  endContinue.textContent = "Try again";
-  endContinue.disabled = false;
-  endContinue.onclick = () => location.reload();
-}
-
-function showError(text) {
-  overlay.hidden = false;
-  introCard.hidden = true;
-  endCard.hidden = false;
-  endTitle.textContent = "Cannot continue here";
-  endText.textContent = text;
-  endContinue.textContent = "Reload";
+  endContinue.textContent = button;
   endContinue.disabled = false;
   endContinue.onclick = () => location.reload();
 }
