@@ -13,6 +13,7 @@ import asyncio
 import logging
 import threading
 import time
+import weakref
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -80,6 +81,9 @@ class WebRuntime:
         self.demos: dict[str, DemoRecorder] = {}
         #: Participant links just issued in the dashboard (shown again on reload, never stored).
         self.issued_links = IssuedLinks()
+        #: Each live session's binding, for its loss report (the binding may have left
+        #: :attr:`bindings` by then: a dead session's binding is dropped on the next look-up).
+        self._binding_of: weakref.WeakKeyDictionary[SessionHandle, ParticipantBinding] = weakref.WeakKeyDictionary()
 
     # ---------------------------------------------------------------------------------------------
 
@@ -102,7 +106,7 @@ class WebRuntime:
         """
         binding = self.binding(participant.id)
         if binding is None:
-            options = {"on_lost": self._lost_callback(participant.id)} if self.manager.isolation == "ray" else {}
+            options = {"on_lost": self._on_lost} if self.manager.isolation == "ray" else {}
             session = await run_in_threadpool(
                 self.manager.get_or_create,
                 participant_session_key(participant.id),
@@ -114,6 +118,7 @@ class WebRuntime:
             binding = self.bindings.get(participant.id)
             if binding is None or binding.session is not session:
                 binding = self.bindings[participant.id] = ParticipantBinding(participant.id, session)
+                self._binding_of[session] = binding
                 if session.snapshot().state == "running":
                     # A session another web server ran (or this one before a restart): its running
                     # attempt is the participant's running trial row.
@@ -180,13 +185,11 @@ class WebRuntime:
             trial = runs.running_trial(db, participant_id)
             return None if trial is None else trial.id
 
-    def _lost_callback(self, participant_id: int) -> Callable[[SessionHandle], None]:
-        def lost(session: SessionHandle) -> None:
-            binding = self.bindings.get(participant_id)
-            if binding is not None and binding.session is session:
-                self.session_lost(binding)
-
-        return lost
+    def _on_lost(self, session: SessionHandle) -> None:
+        """A session that reports its own loss (a Ray-hosted one) did: flag its running attempt."""
+        binding = self._binding_of.get(session)
+        if binding is not None:
+            self.session_lost(binding)
 
     def session_lost(self, binding: ParticipantBinding) -> None:
         """``binding``'s session died (its process crashed, or its cluster node was lost): its running
