@@ -169,3 +169,16 @@ def test_a_recipe_rebuilt_via_ray_has_the_shipped_weights(cluster, tmp_path):
     assert rebuilt["weights_sha256"] == shipped["weights_sha256"]
     assert rebuilt["verify"] == shipped["verify"]
     assert manifest["build"]["jobs"] == 2
+
+
+def test_an_address_where_nothing_listens_is_named_at_once(capsys):
+    """Ray itself retries an unreachable head for minutes; the commands say so in one line."""
+    from tests.e2e.support import free_port
+
+    with pytest.raises(ConfigError, match=r"nothing answers at the Ray address '127\.0\.0\.1:\d+'"):
+        RayExecutor(f"127.0.0.1:{free_port()}")
+    with pytest.raises(ConfigError, match="HOST:PORT"):
+        RayExecutor("headnode")
+    assert not ray.is_initialized()
+    assert main(["serve", "--ray", f"127.0.0.1:{free_port()}", "--db", "sqlite:///:memory:", "--no-demo"]) != 0
+    assert "nothing answers at the Ray address" in capsys.readouterr().err

@@ -87,6 +87,8 @@ def connect(address: str) -> None:
     """
     if not address:
         raise ConfigError(NO_ADDRESS)
+    if address not in (LOCAL, "auto"):
+        _check_reachable(address)
     options: dict[str, Any] = {"logging_level": logging.WARNING, "log_to_driver": True}
     try:
         if address == LOCAL:
@@ -95,6 +97,24 @@ def connect(address: str) -> None:
             ray.init(address=address, **options)
     except (ConnectionError, RuntimeError, ValueError) as exc:
         raise ConfigError(f"cannot join the Ray cluster at {address!r}: {exc}") from None
+
+
+def _check_reachable(address: str, timeout_s: float = 5.0) -> None:
+    """Fail at once, naming the address, when nothing listens at ``HOST:PORT`` (Ray itself would
+    retry for minutes)."""
+    import socket
+
+    host, sep, port = address.removeprefix("ray://").rpartition(":")
+    if not sep or not port.isdigit():
+        raise ConfigError(f"a Ray address is auto, local, HOST:PORT or ray://HOST:PORT, got {address!r}")
+    try:
+        with socket.create_connection((host.strip("[]"), int(port)), timeout=timeout_s):
+            pass
+    except OSError as exc:
+        raise ConfigError(
+            f"nothing answers at the Ray address {address!r} ({exc.strerror or exc}); "
+            "is the head node started (`ray start --head`)?"
+        ) from None
 
 
 __all__ = ["LOCAL", "RayExecutor", "connect"]
