@@ -438,3 +438,28 @@ def test_a_second_window_on_another_web_server_takes_over_as_on_one_server(clust
                 status_until(ws_b, lambda s: s.get("last_end", {}).get("saved"))
         assert [t[:2] for t in trials_of(app_b.state.session_factory, participant_id)] == [
             (1, "interrupted"), (2, "completed")]
+
+
+def test_an_attempt_whose_session_runs_nowhere_is_swept_and_a_running_one_is_not(cluster, tmp_path):
+    """A trial whose web server died, and whose participant never came back before the session
+    stopped, is flagged by any web server's sweep; a trial whose session runs is left alone."""
+    settings = make_settings(tmp_path, ray_namespace="sweep")
+    app = ray_app(settings)
+    with TestClient(app) as client:
+        live, orphan = create_study(app, PROTOCOL, 2, "http://testserver")
+        with trial_ready(client, app, live.token) as (ws, live_id, _session):
+            start_trial(ws)
+            # The other participant's attempt was begun through a web server that has gone with
+            # its session: a running row, no actor.
+            with app.state.session_factory() as db:
+                participant = participant_by_token(db, orphan.token)
+                runs.complete_step(db, participant, "consent", idempotency_key="k-consent-orphan")
+                runs.complete_step(db, participant, "instructions", idempotency_key="k-instructions-orphan")
+                orphaned = runs.begin_trial(db, participant, "practice.1", idempotency_key="k-trial-orphan").id
+            assert app.state.web.session_runs_anywhere is not None
+            assert app.state.web.sweep_orphaned() == [orphaned]
+            assert app.state.web.sweep_orphaned() == []
+            assert trials_of(app.state.session_factory, live_id)[0][1] == "running"
+            with app.state.session_factory() as db:
+                assert (runs.trial_by_id(db, orphaned).status, runs.trial_by_id(db, orphaned).end_reason) == (
+                    "interrupted", "session_lost")

@@ -440,6 +440,18 @@ def _flag_interrupted(db: Session, trial: Trial, reason: str, now) -> None:  # n
     trial.ended_at = now
 
 
+def _still_running(db: Session, still_running: Callable[[int], bool] | None) -> set[int]:
+    """The participants with a running attempt or an open visit whose live session
+    ``still_running`` says runs (asked outside any transaction: each answer may take a round trip
+    to a cluster)."""
+    if still_running is None:
+        return set()
+    with committing(db):
+        participants = set(db.scalars(select(Trial.participant_id).where(Trial.status == "running")))
+        participants |= set(db.scalars(select(Visit.participant_id).where(Visit.ended_at.is_(None))))
+    return {participant_id for participant_id in participants if still_running(participant_id)}
+
+
 def interrupt_abandoned(db: Session, *, still_running: Callable[[int], bool] | None = None) -> list[Trial]:
     """At server start: flag every attempt still ``running`` (its server stopped without ending it,
     by a crash or a kill) as interrupted, with the trial time of its last stored tick as its
@@ -450,18 +462,37 @@ def interrupt_abandoned(db: Session, *, still_running: Callable[[int], bool] | N
             participant id, whether that participant's live session still runs somewhere; their
             attempts and visits are left alone. Without it, no live session of this database may
             be running."""
+    keep = _still_running(db, still_running)
     with committing(db):
         now = utcnow()
         running = list(db.scalars(select(Trial).where(Trial.status == "running").order_by(Trial.id)))
-        keep = {t.participant_id for t in running if still_running is not None and still_running(t.participant_id)}
         flagged = [trial for trial in running if trial.participant_id not in keep]
         for trial in flagged:
             _flag_interrupted(db, trial, "server_stop", now)
         for visit in db.scalars(select(Visit).where(Visit.ended_at.is_(None))):
-            if still_running is not None and (visit.participant_id in keep or still_running(visit.participant_id)):
+            if visit.participant_id in keep:
                 continue
             visit.ended_at = now
             visit.end_reason = "server_stop"
+    return flagged
+
+
+def interrupt_orphaned(db: Session, still_running: Callable[[int], bool], *, reason: str = "session_lost") -> list[int]:
+    """While serving with sessions that outlive a web server: flag the running attempts whose
+    participant's live session no longer runs anywhere (its web server died and the participant
+    did not come back before the session stopped) as interrupted, with the trial time of their last
+    stored tick. Returns the flagged attempts' ids."""
+    running = dict(db.execute(select(Trial.id, Trial.participant_id).where(Trial.status == "running")).all())
+    db.rollback()  # no transaction stays open while the cluster answers
+    gone = [trial_id for trial_id, participant_id in running.items() if not still_running(participant_id)]
+    flagged = []
+    with committing(db):
+        now = utcnow()
+        for trial_id in gone:
+            trial = _lock_trial(db, trial_id)
+            if trial.status == "running":
+                _flag_interrupted(db, trial, reason, now)
+                flagged.append(trial_id)
     return flagged
 
 

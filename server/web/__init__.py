@@ -16,7 +16,9 @@ Both read ``app.state.settings`` and ``app.state.session_factory``.
 
 from __future__ import annotations
 
+import asyncio
 import contextlib
+import logging
 from collections.abc import AsyncIterator
 
 from fastapi import FastAPI
@@ -66,13 +68,37 @@ async def web_lifespan(app: FastAPI, *, max_sessions: int | None = None) -> Asyn
     manager = SessionManager(max_sessions=max_sessions, isolation=isolation, ray_session=ray_session)
     manager.start()
     app.state.live = manager
-    app.state.web = WebRuntime(settings, app.state.session_factory, manager)
+    app.state.web = runtime = WebRuntime(settings, app.state.session_factory, manager)
+    sweeper = None
+    if isolation == "ray":
+        from server.cluster.sessions import session_exists
+        from server.web.runtime import participant_session_key
+
+        runtime.session_runs_anywhere = lambda participant_id: session_exists(
+            participant_session_key(participant_id), settings.ray_namespace)
+        sweeper = asyncio.create_task(_sweep_orphaned(runtime))
     try:
         yield
     finally:
+        if sweeper is not None:
+            sweeper.cancel()
         await run_in_threadpool(manager.stop)
         if leave_cluster is not None:
             leave_cluster()
+
+
+#: How often a web server with Ray-hosted sessions looks for attempts whose session runs nowhere, in [s].
+SWEEP_INTERVAL_S = 60.0
+
+
+async def _sweep_orphaned(runtime) -> None:  # noqa: ANN001 (a WebRuntime)
+    log = logging.getLogger(__name__)
+    while True:
+        await asyncio.sleep(SWEEP_INTERVAL_S)
+        try:
+            await run_in_threadpool(runtime.sweep_orphaned)
+        except Exception:  # noqa: BLE001 - the next sweep tries again
+            log.exception("the sweep of orphaned attempts failed")
 
 
 __all__ = ["include_web", "web_lifespan"]

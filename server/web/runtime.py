@@ -84,6 +84,9 @@ class WebRuntime:
         #: Each live session's binding, for its loss report (the binding may have left
         #: :attr:`bindings` by then: a dead session's binding is dropped on the next look-up).
         self._binding_of: weakref.WeakKeyDictionary[SessionHandle, ParticipantBinding] = weakref.WeakKeyDictionary()
+        #: With sessions that outlive a web server (Ray-hosted ones): whether a participant's
+        #: session runs anywhere, by participant id (set by :func:`server.web.web_lifespan`).
+        self.session_runs_anywhere: Callable[[int], bool] | None = None
 
     # ---------------------------------------------------------------------------------------------
 
@@ -203,6 +206,22 @@ class WebRuntime:
         participation.until_saved(lambda: self._interrupt_lost(trial_id, reason))
         log.warning("participant %s: live session lost mid-trial (%s); attempt %s interrupted",
                     binding.participant_id, reason, trial_id)
+
+    def sweep_orphaned(self) -> list[int]:
+        """Flag the running attempts whose session runs nowhere any more (see
+        :func:`runs.interrupt_orphaned`); only with :attr:`session_runs_anywhere`. Returns their ids."""
+        if self.session_runs_anywhere is None:
+            return []
+
+        def runs_anywhere(participant_id: int) -> bool:
+            binding = self.bindings.get(participant_id)
+            return (binding is not None and binding.session.alive) or self.session_runs_anywhere(participant_id)
+
+        with self.session_factory() as db:
+            flagged = runs.interrupt_orphaned(db, runs_anywhere)
+        if flagged:
+            log.warning("attempts whose live session runs nowhere any more, now interrupted: %s", flagged)
+        return flagged
 
     def _interrupt_lost(self, trial_id: int, reason: str) -> None:
         with self.session_factory() as db:
