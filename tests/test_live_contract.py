@@ -10,7 +10,8 @@ from server.live.contract import SessionHandle, SessionInput
 from server.live.input import InputChannel
 from server.live.session import LiveSession
 from server.live.snapshot import IDLE, SessionSnapshot
-from server.live.worker import RemoteInput, SessionProcess
+from server.live.remote import RemoteInput
+from server.live.worker import SessionProcess
 
 try:  # the cluster extra: a handle on a session in a Ray actor (needs no cluster to be built)
     from server.cluster.sessions import RayInput, RaySession

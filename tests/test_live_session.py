@@ -275,3 +275,35 @@ def test_the_manager_reaps_sessions_left_idle():
         assert manager.keys() == ["busy"] and not idle.alive
     finally:
         manager.stop()
+
+
+def test_two_requests_for_one_session_get_the_same_one_while_it_starts(monkeypatch):
+    """A participant's viewer and input sockets ask for their session at once: the second waits
+    for the first one's start instead of taking the starting session for a dead one."""
+    import server.live.manager as manager_module
+
+    class SlowStart(LiveSession):
+        created = 0
+
+        def __init__(self, *args, **kwargs) -> None:
+            super().__init__(*args, **kwargs)
+            SlowStart.created += 1
+
+        def start(self) -> None:
+            time.sleep(0.3)
+            super().start()
+
+    monkeypatch.setattr(manager_module, "LiveSession", SlowStart)
+    manager = SessionManager(max_sessions=2, stream=False)
+    manager.start()
+    try:
+        got: list = []
+        threads = [threading.Thread(target=lambda: got.append(manager.get_or_create("p1"))) for _ in range(3)]
+        for thread in threads:
+            thread.start()
+        for thread in threads:
+            thread.join(10)
+        assert len(got) == 3 and got[0] is got[1] is got[2] and got[0].alive
+        assert SlowStart.created == 1 and manager.keys() == ["p1"]
+    finally:
+        manager.stop()

@@ -28,6 +28,8 @@ class SessionLimitError(TeleopStudyError):
     """Every live-session slot is taken."""
 
 
+#: How long a caller waits for another's start of the same session, in [s] (a Ray actor may take a while).
+START_WAIT_S = 90.0
 #: Where a session may run (see :class:`SessionManager`).
 ISOLATIONS = ("thread", "process", "ray")
 
@@ -79,6 +81,8 @@ class SessionManager:
         self._sessions: dict[str, SessionHandle] = {}
         self._idle_since: dict[str, float] = {}
         self._lock = threading.Lock()
+        #: Keys whose session is being started, and the event set once it has (or failed to).
+        self._starting: dict[str, threading.Event] = {}
         self._executor: ThreadPoolExecutor | None = None
         self._reaper: threading.Thread | None = None
         self._stopping = threading.Event()
@@ -120,37 +124,23 @@ class SessionManager:
     def get_or_create(
         self, key: str, *, on_trial_end: Callable[[TrialResult], None] | None = None, **options
     ) -> SessionHandle:
-        """The session for ``key``, created and started if needed.
+        """The session for ``key``, created and started if needed. A caller that finds the session
+        still starting (another request for the same participant created it) waits for its start.
 
         Raises:
-            SessionLimitError: ``max_sessions`` sessions exist already.
+            SessionLimitError: ``max_sessions`` sessions exist already (or the cluster is full).
         """
-        with self._lock:
-            session = self._sessions.get(key)
-            if session is not None and session.alive:
-                return session
-            if session is not None:  # its thread or process died: replace it
-                self._sessions.pop(key)
-                self._idle_since.pop(key, None)
-            if self.isolation != "ray" and len(self._sessions) >= self.max_sessions:
-                raise SessionLimitError(
-                    f"all {self.max_sessions} live-session slots are in use; try again in a few minutes"
-                )
-            if self._executor is None:
-                self.start()
-            merged = {**self.session_options, **options}
-            if self.isolation == "ray":
-                factory = functools.partial(self.ray_session, owner=self.owner)
-            else:
-                factory = SessionProcess if self.isolation == "process" else LiveSession
-                merged.pop("on_lost", None)
-            session = factory(
-                key,
-                on_trial_end=on_trial_end or self.on_trial_end,
-                executor=self._executor,
-                **merged,
-            )
-            self._sessions[key] = session
+        while True:
+            with self._lock:
+                starting = self._starting.get(key)
+                if starting is None:
+                    session = self._sessions.get(key)
+                    if session is not None and session.alive:
+                        return session
+                    session = self._create(key, on_trial_end=on_trial_end, **options)
+                    started = self._starting[key] = threading.Event()
+                    break
+            starting.wait(START_WAIT_S)
         try:
             session.start()
         except BaseException:
@@ -158,6 +148,31 @@ class SessionManager:
                 if self._sessions.get(key) is session:
                     self._sessions.pop(key)
             raise
+        finally:
+            with self._lock:
+                self._starting.pop(key, None)
+            started.set()
+        return session
+
+    def _create(self, key: str, *, on_trial_end: Callable[[TrialResult], None] | None, **options) -> SessionHandle:
+        """A new, not yet started session for ``key`` in place of a dead one; the caller holds the lock."""
+        if key in self._sessions:  # its thread or process died: replace it
+            self._sessions.pop(key)
+            self._idle_since.pop(key, None)
+        if self.isolation != "ray" and len(self._sessions) >= self.max_sessions:
+            raise SessionLimitError(
+                f"all {self.max_sessions} live-session slots are in use; try again in a few minutes"
+            )
+        if self._executor is None:
+            self.start()
+        merged = {**self.session_options, **options}
+        if self.isolation == "ray":
+            factory = functools.partial(self.ray_session, owner=self.owner)
+        else:
+            factory = SessionProcess if self.isolation == "process" else LiveSession
+            merged.pop("on_lost", None)
+        session = factory(key, on_trial_end=on_trial_end or self.on_trial_end, executor=self._executor, **merged)
+        self._sessions[key] = session
         return session
 
     def destroy(self, key: str) -> None:

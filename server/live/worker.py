@@ -35,16 +35,11 @@ from collections.abc import Callable, Iterator
 from concurrent.futures import Executor, Future, ThreadPoolExecutor
 from typing import Any
 
-import numpy as np
-
 from server.control.loop import Command
-from server.live.input import InputSample
-from server.live.pacing import TimingStats
 from server.live.session import LiveSession
-from server.live.snapshot import IDLE, SessionSnapshot
-from server.live.streaming import StreamStats
 from server.live.delivery import SerialLane
-from server.live.trial import Interruption, LiveSessionError, SceneInfo, TickChunk, TrialResult, TrialSpec
+from server.live.remote import RemoteHandle
+from server.live.trial import LiveSessionError, TickChunk, TrialResult, TrialSpec
 
 PRELOAD = ["server.live.session", "server.live.worker", "viser", "mujoco", "models"]
 PUBLISH_INTERVAL_S = 0.1
@@ -137,45 +132,7 @@ def _child_main(conn, session_id: str, options: dict[str, Any], stream_ticks: bo
 # ---- the handle in the web server ----------------------------------------------------------------
 
 
-class RemoteInput:
-    """The handle's side of the input channel: forwards samples to the child, and answers
-    :meth:`sample` locally (what was last sent, and how long ago)."""
-
-    def __init__(self, owner: SessionProcess, watchdog_s: float) -> None:
-        self._owner = owner
-        self.watchdog_s = watchdog_s
-        self._latest = Command()
-        self._received_at: float | None = None
-
-    def submit(self, command: Command, *, received_at: float | None = None) -> None:
-        now = time.monotonic() if received_at is None else received_at
-        self._latest, self._received_at = command, now
-        try:
-            self._owner._send(("input", command.axes, command.gripper, bool(command.mode), bool(command.reset),
-                               bool(command.start), now))
-        except LiveSessionError:
-            pass  # the session was stopped (its participant finished): the input goes nowhere, as in a thread
-
-    def clear(self) -> None:
-        self._latest, self._received_at = Command(gripper=self._latest.gripper), None
-
-    def sample(self, now: float | None = None) -> InputSample:
-        now = time.monotonic() if now is None else now
-        latest, received = self._latest, self._received_at
-        age = None if received is None else now - received
-        return InputSample(axes=latest.axes, trigger=latest.gripper, mode=bool(latest.mode), reset=bool(latest.reset),
-                           start=bool(latest.start), age_s=age, watchdog=age is None or age > self.watchdog_s)
-
-    @property
-    def watchdog_trips(self) -> int:
-        return int(self._owner._counters.get("watchdog_trips", 0))
-
-    @property
-    def messages(self) -> int:
-        return int(self._owner._counters.get("messages", 0))
-
-
-class SessionProcess:
+class SessionProcess(RemoteHandle):
     """A :class:`LiveSession` in a child process; same interface (:class:`~server.live.contract.SessionHandle`).
 
     Args:
@@ -204,16 +161,10 @@ class SessionProcess:
         self.executor = executor or ThreadPoolExecutor(max_workers=1, thread_name_prefix="live-results")
         self._lane = SerialLane(self.executor)
         self.options = options
-        self.rate_hz = float(options.get("rate_hz", 100.0))
+        self._init_remote(options)
         self.tick_s = 1.0 / self.rate_hz
         self.stream_every = int(options.get("stream_every", 3))
-        self.input = RemoteInput(self, float(options.get("watchdog_s", 0.1)))
         self.viewer_port: int | None = None
-        self._local_error: str | None = None
-        self._spec: TrialSpec | None = None
-        self._scene_info: SceneInfo | None = None
-        self._snapshot: SessionSnapshot = IDLE
-        self._counters: dict[str, Any] = {}
         self._connections = 0
         self._send_lock = threading.Lock()
         self._calls: dict[int, Future] = {}
@@ -273,6 +224,10 @@ class SessionProcess:
                 self._conn.send(message)
         except (OSError, BrokenPipeError) as exc:
             raise LiveSessionError(f"session {self.session_id!r} has stopped: {exc}") from None
+
+    def _send_input(self, command: Command, received_at: float) -> None:
+        self._send(("input", command.axes, command.gripper, bool(command.mode), bool(command.reset),
+                    bool(command.start), received_at))
 
     def _call(self, name: str, *args: Any, timeout_s: float = CALL_TIMEOUT_S, **kwargs: Any) -> Any:
         call_id = next(self._call_ids)
@@ -336,22 +291,6 @@ class SessionProcess:
         described = self._call("describe")
         self.viewer_port, self._scene_info = described["viewer_port"], described["scene_info"]
 
-    def unload(self) -> None:
-        self._call("unload")
-        self._spec = None
-        self._scene_info = None
-
-    @property
-    def spec(self) -> TrialSpec | None:
-        return self._spec
-
-    @property
-    def last_error(self) -> str | None:
-        return self._local_error or self._counters.get("last_error")
-
-    def scene_info(self) -> SceneInfo | None:
-        return self._scene_info
-
     def connect(self) -> None:
         self._connections += 1
         self.input.clear()
@@ -374,60 +313,12 @@ class SessionProcess:
         """The newest input connection takes over: a running trial is interrupted; True if one was."""
         return self.interrupt_trial("disconnect")
 
-    def start_trial(self) -> None:
-        self._call("start_trial")
-
-    def end_trial(self) -> None:
-        self._call("end_trial")
-
-    def abort_trial(self) -> None:
-        self._call("abort_trial")
-
-    def reset_episode(self) -> None:
-        self._call("reset_episode")
-
-    def interrupt_trial(self, why: Interruption) -> bool:
-        try:
-            return bool(self._call("interrupt_trial", why))
-        except LiveSessionError:
-            return False
-
-    def snapshot(self) -> SessionSnapshot:
-        return self._snapshot
-
-    def arm_q(self) -> np.ndarray | None:
-        return self._call("arm_q")
-
-    def counters(self) -> dict[str, Any]:
-        """Fresh counters from the child (one round trip)."""
-        return self._call("counters")
-
-    def viewer_clients(self) -> int:
-        return int(self._counters.get("viewer_clients", 0))
-
     async def serve_viewer(self, websocket) -> None:
         """Relay an authorised browser websocket to the child's viser server (on this machine's loopback)."""
         from server.live.proxy import relay_viewer
 
         await relay_viewer(websocket, self.viewer_port)
 
-    def stream_stats(self) -> StreamStats:
-        stats = StreamStats()
-        stats.frames = int(self._counters.get("stream_frames", 0))
-        stats.total_s = float(self._counters.get("stream_total_s", 0.0))
-        return stats
-
-    @property
-    def timing(self) -> TimingStats:
-        timing = TimingStats()
-        timing.ticks = int(self._counters.get("ticks", 0))
-        timing.missed = int(self._counters.get("missed", 0))
-        timing.skipped = int(self._counters.get("skipped", 0))
-        return timing
-
     @property
     def latencies(self) -> collections.deque:
         return collections.deque(self._counters.get("latencies_s", ()), maxlen=1000)
-
-    def real_time_factor(self) -> float:
-        return float(self._counters.get("real_time_factor", float("nan")))

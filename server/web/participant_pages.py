@@ -45,7 +45,7 @@ from server.sim.tasks import get_task
 from server.storage.tables import Participant
 from server.web.input_pump import pump_input
 from server.web.rendering import origin_allowed, read_form, render, static_response, viewer_response
-from server.web.runtime import ParticipantBinding, WebRuntime
+from server.web.runtime import ParticipantBinding, WebRuntime, participant_session_key
 from server.web.viewer_origin import page_origin, viewer_framers, viewer_origin
 
 log = logging.getLogger(__name__)
@@ -486,7 +486,9 @@ SESSION_LOST = ("The simulation of this trial stopped unexpectedly. What you did
 async def _send_status(websocket: WebSocket, runtime: WebRuntime, binding: ParticipantBinding, *, observe: bool) -> None:
     last = None
     while True:
-        if not binding.session.alive:
+        key = participant_session_key(binding.participant_id)
+        if not binding.session.alive and runtime.manager.get(key) is binding.session:
+            # Died, not released (a released session has left the manager: the participant is done).
             # The page offers to try again: its reload starts the step again on a session that runs.
             # A session that reports its own loss (a Ray-hosted one, after storing what it had
             # received) has its attempt flagged through that report.
