@@ -32,7 +32,7 @@ import mujoco
 import numpy as np
 
 from server.live.geometry import scene_batches
-from server.live.measure import load_average, percentiles
+from server.live.measure import load_average, percentiles, process_cpu_s, thread_cpu_s
 from server.live.streaming import SceneStreamer, quiet_viser
 from server.sim.scene import Scene
 
@@ -351,6 +351,67 @@ def _session_counters(app) -> dict[str, tuple[int, int, float, float, int]]:
     return out
 
 
+def _session_cpu(app) -> dict[str, float]:
+    """CPU seconds used so far by each session's own process (sessions in threads have none)."""
+    out = {}
+    for key, session in app.state.live.sessions().items():
+        pid = getattr(session, "pid", None)
+        cpu = None if pid is None else process_cpu_s(pid)
+        if cpu is not None:
+            out[key] = cpu
+    return out
+
+
+def _thread_role(name: str, session_id: str = "") -> str:
+    """What a thread does, from its name (the parts of a name that differ per session dropped)."""
+    if session_id and name == f"live-{session_id[:8]}":
+        return "simulation"
+    if name.startswith("live-pipe-"):
+        return "session pipes"
+    if name.startswith("live-results"):
+        return "results"
+    if name.startswith("AnyIO worker"):
+        return "request threads"
+    if name == "Thread-1 (<lambda>)" or name.endswith("(<lambda>)"):
+        return "viser event loop"  # the thread viser's server starts for its asyncio loop
+    if name.endswith("(run)"):
+        return "uvicorn event loop"
+    return name
+
+
+def _roles(threads: dict[str, float], session_id: str = "") -> dict[str, float]:
+    out: dict[str, float] = {}
+    for name, seconds in threads.items():
+        role = _thread_role(name, session_id)
+        out[role] = out.get(role, 0.0) + seconds
+    return out
+
+
+def _session_threads(app) -> dict[str, dict[str, float]]:
+    """Each session's process's CPU time [s] by thread role (for sessions that report it)."""
+    out = {}
+    for key, session in app.state.live.sessions().items():
+        if hasattr(session, "thread_cpu_s"):
+            out[key] = _roles(session.thread_cpu_s(), session.session_id)
+    return out
+
+
+def _role_cores(before: dict[str, float], after: dict[str, float], wall_s: float) -> dict[str, float]:
+    return {role: round((after[role] - before.get(role, 0.0)) / wall_s, 4) for role in sorted(after)}
+
+
+def _cores(before: dict[str, float], after: dict[str, float], wall_s: float) -> dict[str, float]:
+    """CPU seconds per wall second of each key present at both readings."""
+    return {key: (after[key] - before[key]) / wall_s for key in after if key in before}
+
+
+def _spread(values: list[float]) -> dict[str, float] | None:
+    """Mean, min and max of ``values`` (None for none)."""
+    if not values:
+        return None
+    return {"mean": round(float(np.mean(values)), 4), "min": round(min(values), 4), "max": round(max(values), 4)}
+
+
 def concurrency(n_sessions: int, *, seconds: float = 20.0, warmup_s: float = 4.0, task: str = "pick_place") -> dict[str, Any]:
     """Run ``n_sessions`` participants at once through the whole stack; per-session timing.
 
@@ -368,10 +429,20 @@ def concurrency(n_sessions: int, *, seconds: float = 20.0, warmup_s: float = 4.0
         time.sleep(warmup_s)
         before = _session_counters(served.app)
         load_before = load_average()
+        threads_before, server_threads_before = _session_threads(served.app), _roles(thread_cpu_s())
+        session_cpu_before = _session_cpu(served.app)
+        client_cpu_before = process_cpu_s(clients.process.pid)
         cpu_before, wall_before = time.process_time(), time.perf_counter()
         time.sleep(seconds)
+        wall = time.perf_counter() - wall_before
+        server_cpu_cores = (time.process_time() - cpu_before) / wall
+        session_cores = _cores(session_cpu_before, _session_cpu(served.app), wall)
+        client_cpu_after = process_cpu_s(clients.process.pid)
+        server_threads = _role_cores(server_threads_before, _roles(thread_cpu_s()), wall)
+        threads_after = _session_threads(served.app)
+        session_threads = [_role_cores(threads_before[k], threads_after[k], wall)
+                           for k in threads_after if k in threads_before]
         after = _session_counters(served.app)
-        server_cpu_cores = (time.process_time() - cpu_before) / (time.perf_counter() - wall_before)
         received = clients.result(timeout_s=60)
         per_session = []
         for key, (ticks1, missed1, wall1, stream1, frames1) in after.items():
@@ -386,6 +457,7 @@ def concurrency(n_sessions: int, *, seconds: float = 20.0, warmup_s: float = 4.0
                 "missed_fraction": round(missed / ticks, 5) if ticks else None,
                 "stream_ms_per_frame": round(1000 * (stream1 - stream0) / frames, 3) if frames else None,
                 "holds_100hz": bool(ticks and abs(rtf - 1.0) <= 0.01 and missed / ticks < 0.001),
+                "cpu_cores": round(session_cores[key], 4) if key in session_cores else None,
             })
         return {
             "sessions": n_sessions,
@@ -394,6 +466,12 @@ def concurrency(n_sessions: int, *, seconds: float = 20.0, warmup_s: float = 4.0
             "load_average_before": load_before,
             "load_average_after": load_average(),
             "server_process_cpu_cores": round(server_cpu_cores, 3),
+            "session_process_cpu_cores": _spread(list(session_cores.values())),
+            "session_thread_cpu_cores": {role: round(float(np.mean([t.get(role, 0.0) for t in session_threads])), 4)
+                                         for role in sorted({r for t in session_threads for r in t})},
+            "server_thread_cpu_cores": server_threads,
+            "client_process_cpu_cores": round((client_cpu_after - client_cpu_before) / wall, 3)
+            if client_cpu_before is not None and client_cpu_after is not None else None,
             "holding_100hz": sum(s["holds_100hz"] for s in per_session),
             "all_hold": all(s["holds_100hz"] for s in per_session) and len(per_session) == n_sessions,
             "worst_real_time_factor": min((s["real_time_factor"] for s in per_session), default=None),

@@ -47,6 +47,7 @@ from server.control.pacing import TickScheduler
 from server.live.input import InputChannel
 from server.live.latency import LatencyProbe
 from server.live.loaded import LoadedTrial
+from server.live.measure import thread_cpu_s
 from server.live.pacing import TimingStats, attempt_timing
 from server.live.recording import DemoTrace
 from server.live.snapshot import IDLE, SessionSnapshot, TrialEnd, trial_snapshot
@@ -433,6 +434,12 @@ class LiveSession:
             "latencies_s": list(self._latency.latencies),
             "last_error": self.last_error,
         }
+
+    def thread_cpu_s(self) -> dict[str, float]:
+        """CPU time [s] used by each thread of the process this session runs in, by thread name
+        (the simulation thread is ``live-`` and the session id's first 8 characters); for the
+        benchmarks."""
+        return thread_cpu_s()
 
     def arm_q(self) -> np.ndarray | None:
         """The arm's measured joint positions in [rad], or None with nothing loaded."""

@@ -263,6 +263,11 @@ class SessionProcess:
     def alive(self) -> bool:
         return self._process is not None and self._process.is_alive()
 
+    @property
+    def pid(self) -> int | None:
+        """The child process's id (None before :meth:`start` and after :meth:`stop`)."""
+        return None if self._process is None else self._process.pid
+
     # ---- the pipe --------------------------------------------------------------------------------
 
     def _send(self, message: tuple) -> None:
@@ -401,6 +406,10 @@ class SessionProcess:
     def counters(self) -> dict[str, Any]:
         """Fresh counters from the child (one round trip)."""
         return self._call("counters")
+
+    def thread_cpu_s(self) -> dict[str, float]:
+        """CPU time [s] of each thread of the child process, by name (one round trip)."""
+        return self._call("thread_cpu_s")
 
     def viewer_clients(self) -> int:
         return int(self._counters.get("viewer_clients", 0))
