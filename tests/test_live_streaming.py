@@ -132,6 +132,64 @@ def test_frames_after_the_geometry_carry_only_moving_poses(scene, streamer):
         assert props["batched_positions"].size == 3 * n
 
 
+def _replay(port: int, frames_after: int = 0, between=None) -> tuple[list[dict], list[dict]]:
+    """What a viewer connecting now receives: its backlog up to viser's end-of-replay marker,
+    then ``frames_after`` frames, each after calling ``between``."""
+    import websockets.asyncio.client
+    import viser
+
+    async def watch() -> tuple[list[dict], list[dict]]:
+        async with websockets.asyncio.client.connect(
+            f"ws://127.0.0.1:{port}", subprotocols=[f"viser-v{viser.__version__}"], max_size=None
+        ) as client:
+            initial: list[dict] = []
+            while not any(m.get("type") == "ReplayDoneMessage" for m in initial):
+                initial += decode_frame(await asyncio.wait_for(client.recv(), 5))
+            later: list[dict] = []
+            for _ in range(frames_after):
+                between()
+                later.append(decode_frame(await asyncio.wait_for(client.recv(), 5)))
+            return initial, later
+
+    return asyncio.run(watch())
+
+
+def _move_arm(scene: Scene, step: float = 0.01) -> None:
+    scene.data.qpos[scene.handles.arm_qpos_adr[0]] += step
+    mujoco.mj_kinematics(scene.model, scene.data)
+
+
+def test_a_frame_updates_each_moving_batch_in_one_message(scene, streamer):
+    """Positions and orientations of a batch travel together: one update message per batch."""
+
+    def move_and_push() -> None:
+        _move_arm(scene)
+        streamer.push()
+
+    _, frames = _replay(streamer.port, frames_after=3, between=move_and_push)
+    for messages in frames:
+        names = [m["name"] for m in messages if m.get("type") == "SceneNodeUpdateMessage"]
+        assert "/dynamic/cylinder" in names
+        assert len(names) == len(set(names))  # not one message per property
+        for message in messages:
+            assert set(message["updates"]) == {"batched_positions", "batched_wxyzs"}
+
+
+def test_a_viewer_that_connects_later_sees_the_latest_poses(scene, streamer):
+    for _ in range(4):
+        _move_arm(scene)
+        streamer.push()
+    initial, _ = _replay(streamer.port)
+    latest = pose_updates(initial)
+    for index, (handle, batch) in enumerate(zip(streamer._dynamic_handles, streamer.dynamic)):
+        sent_positions, sent_wxyzs = streamer._last_sent[index]
+        np.testing.assert_array_equal(handle.batched_positions, sent_positions)  # what the handle reads back
+        if batch.name in latest:
+            np.testing.assert_array_equal(latest[batch.name]["batched_positions"].reshape(-1, 3), sent_positions)
+            np.testing.assert_array_equal(latest[batch.name]["batched_wxyzs"].reshape(-1, 4), sent_wxyzs)
+    assert "/dynamic/cylinder" in latest
+
+
 def test_rebinding_shows_another_scene_on_the_same_server(streamer):
     port = streamer.port
     other = Scene("table_cleaning")

@@ -51,6 +51,31 @@ def configure_lean_rendering(server) -> None:
     server.scene.configure_environment_map(None)
 
 
+def _set_instance_poses(handle, positions: np.ndarray, wxyzs: np.ndarray) -> None:
+    """``handle.batched_positions = positions; handle.batched_wxyzs = wxyzs`` as one viser update
+    message instead of two.
+
+    Assigning a viser handle's property casts the value against the property's type hint and
+    compares it with the stored array before it queues an update: about 0.05 ms per property,
+    two thirds of a frame's cost on the simulation thread, for values this streamer has already
+    cast (float32) and compared (only changed batches come here). This stores both arrays on the
+    handle (so reading them back gives the frame just sent) and queues the update viser would
+    queue for them, as one message carrying both properties, which viser coalesces with the next
+    frame's as it does the single-property ones. ``positions`` and ``wxyzs`` are fresh arrays of
+    one frame that nothing mutates afterwards, so the message may hold them without copying.
+    """
+    from viser._messages import SceneNodeUpdateMessage
+
+    impl = handle._impl
+    if impl.removed:
+        raise RuntimeError(f"cannot update the removed batch {impl.name!r}")
+    impl.props.batched_positions = positions
+    impl.props.batched_wxyzs = wxyzs
+    impl.api._queue_scene_message(
+        SceneNodeUpdateMessage(impl.name, {"batched_positions": positions, "batched_wxyzs": wxyzs})
+    )
+
+
 def _no_share_url(verbose: bool = True) -> None:
     """Stands in for ``ViserServer.request_share_url``: a session's viewer is never shared."""
     return None
@@ -228,9 +253,7 @@ class SceneStreamer:
         if changed:
             with self._server.atomic():
                 for index, p, q in changed:
-                    handle = self._dynamic_handles[index]
-                    handle.batched_positions = p
-                    handle.batched_wxyzs = q
+                    _set_instance_poses(self._dynamic_handles[index], p, q)
             self._server.flush()
             for index, p, q in changed:
                 self._last_sent[index] = (p, q)
