@@ -13,8 +13,9 @@ one pipe:
 
 * handle → child: input samples (fire and forget, about 30 a second), method calls with a reply
   (``load``, ``start_trial``, ...), delivery confirmations, stop;
-* child → handle: the HUD snapshot and the counters ten times a second, call replies (with a
-  fresh snapshot), each second of a running trial's ticks (when the handle has ``on_ticks``),
+* child → handle: the HUD snapshot and the counters ten times a second when they changed (the
+  snapshot only when it changed; an idle session sends nothing), call replies (with a fresh
+  snapshot), each second of a running trial's ticks (when the handle has ``on_ticks``),
   and each finished trial (the rest of its ticks included), which the handle passes to
   ``on_trial_end`` on its executor, after the chunks, and then confirms, so the HUD says "saved"
   only once the web server has stored it.
@@ -28,6 +29,7 @@ from __future__ import annotations
 import collections
 import functools
 import itertools
+import math
 import multiprocessing
 import threading
 import time
@@ -77,13 +79,50 @@ def _received(conn) -> Iterator[tuple]:
             return
 
 
+def _same_counters(a: dict[str, Any] | None, b: dict[str, Any]) -> bool:
+    """Whether two counters dicts are equal, a NaN (an unset real-time factor) equal to a NaN."""
+    if a is None or a.keys() != b.keys():
+        return False
+    return all(x == y or (isinstance(x, float) and isinstance(y, float) and math.isnan(x) and math.isnan(y))
+               for x, y in zip(a.values(), (b[k] for k in a)))
+
+
+class _Outbox:
+    """The child's end of the pipe: sends one message at a time, and keeps the HUD snapshot and
+    the counters that the handle last received, so that a state that did not change is not sent
+    again (an idle session's pipe stays quiet) and an unchanged snapshot is not pickled again."""
+
+    def __init__(self, conn) -> None:
+        self._conn = conn
+        self._lock = threading.Lock()
+        self._snapshot: SessionSnapshot | None = None
+        self._counters: dict[str, Any] | None = None
+
+    def send(self, message: tuple) -> None:
+        with self._lock:
+            self._conn.send(message)
+
+    def reply(self, call_id: int, ok: bool, value: Any, snapshot: SessionSnapshot) -> None:
+        """A call's reply, with the snapshot as the call left it."""
+        with self._lock:
+            self._conn.send(("reply", call_id, ok, value, snapshot))
+            self._snapshot = snapshot
+
+    def publish(self, snapshot: SessionSnapshot, counters: dict[str, Any]) -> bool:
+        """Send the state if it changed since the handle last heard: the snapshot (None when the
+        handle has it already) and the counters. True if a message went out."""
+        with self._lock:
+            same_snapshot = snapshot is self._snapshot or snapshot == self._snapshot
+            if same_snapshot and _same_counters(self._counters, counters):
+                return False
+            self._conn.send(("state", None if same_snapshot else snapshot, counters))
+            self._snapshot, self._counters = snapshot, counters
+            return True
+
+
 def _child_main(conn, session_id: str, options: dict[str, Any], stream_ticks: bool = False) -> None:
-    send_lock = threading.Lock()
-
-    def send(message: tuple) -> None:
-        with send_lock:
-            conn.send(message)
-
+    outbox = _Outbox(conn)
+    send = outbox.send
     results = ThreadPoolExecutor(max_workers=1, thread_name_prefix="live-results")
     session = LiveSession(
         session_id, on_trial_end=lambda result: send(("trial_end", result)), executor=results,
@@ -98,7 +137,7 @@ def _child_main(conn, session_id: str, options: dict[str, Any], stream_ticks: bo
             counters = session.counters()
             counters.pop("latencies_s")  # large, and only benchmarks read it (through a call)
             try:
-                send(("state", session.snapshot(), counters))
+                outbox.publish(session.snapshot(), counters)
             except (OSError, EOFError, BrokenPipeError):
                 return
 
@@ -117,7 +156,7 @@ def _child_main(conn, session_id: str, options: dict[str, Any], stream_ticks: bo
                     value, ok = getattr(session, name)(*args, **kwargs), True
                 except Exception as exc:  # noqa: BLE001 - sent back and raised in the handle
                     value, ok = exc, False
-                send(("reply", call_id, ok, value, session.snapshot()))
+                outbox.reply(call_id, ok, value, session.snapshot())
             elif kind == "delivered":
                 _, number, saved = message
                 session.mark_delivered(number, saved=saved)
@@ -296,7 +335,9 @@ class SessionProcess:
         for message in _received(self._conn):
             kind = message[0]
             if kind == "state":
-                self._snapshot, self._counters = message[1], message[2]
+                if message[1] is not None:  # None: the snapshot did not change
+                    self._snapshot = message[1]
+                self._counters = message[2]
             elif kind == "reply":
                 _, call_id, ok, value, snapshot = message
                 self._snapshot = snapshot
