@@ -485,6 +485,9 @@ SESSION_LOST = ("The simulation of this trial stopped unexpectedly. What you did
 
 async def _send_status(websocket: WebSocket, runtime: WebRuntime, binding: ParticipantBinding, *, observe: bool) -> None:
     last = None
+    # Snapshots are immutable and replaced when they change, so the same snapshot object with the
+    # same input state makes the same status: it is neither rebuilt nor sent again.
+    last_source: tuple[SessionSnapshot, bool] | None = None
     while True:
         if not binding.session.alive:
             # The page offers to try again: its reload starts the step again on a session that runs.
@@ -501,11 +504,12 @@ async def _send_status(websocket: WebSocket, runtime: WebRuntime, binding: Parti
             return
         snapshot = binding.session.snapshot()
         sample = binding.session.input.sample()
-        status = participant_status(
-            snapshot, input_lost=bool(sample.watchdog and sample.age_s is not None), observe=observe
-        )
-        text = json.dumps({"type": "status", "status": status})
-        if text != last:
-            await websocket.send_text(text)
-            last = text
+        input_lost = bool(sample.watchdog and sample.age_s is not None)
+        if last_source is None or snapshot is not last_source[0] or input_lost != last_source[1]:
+            last_source = (snapshot, input_lost)
+            status = participant_status(snapshot, input_lost=input_lost, observe=observe)
+            text = json.dumps({"type": "status", "status": status})
+            if text != last:
+                await websocket.send_text(text)
+                last = text
         await asyncio.sleep(STATUS_INTERVAL_S)
