@@ -18,6 +18,7 @@ latency, decoded) and one input websocket sending the stick at 30 messages per s
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import json
 import math
 import random
@@ -237,6 +238,7 @@ async def _clients(base_url: str, tokens: list[str], seconds: float, mode: str, 
     headers = {"Origin": base_url}
     protocol = f"viser-v{viser.__version__}"
     frames_received = [0] * len(tokens)
+    viewing = [asyncio.Event() for _ in tokens]  # a viewer has its scene (the first frame came)
     stop = asyncio.Event()
     arm_moved = asyncio.Event()
     probe_armed = [False]
@@ -260,6 +262,7 @@ async def _clients(base_url: str, tokens: list[str], seconds: float, mode: str, 
                 except asyncio.TimeoutError:
                     continue
                 frames_received[index] += 1
+                viewing[index].set()
                 if mode != "latency":
                     continue
                 for name, props in pose_updates(decode_frame(frame)).items():
@@ -332,6 +335,10 @@ async def _clients(base_url: str, tokens: list[str], seconds: float, mode: str, 
             return {"latencies_s": latencies}
 
     viewers = [asyncio.create_task(viewer(i, t)) for i, t in enumerate(tokens)]
+    # The inputs open once every viewer has its scene: a session is created once, by the viewer
+    # (an input socket opening while the viewer's session is still starting would start another).
+    with contextlib.suppress(asyncio.TimeoutError):
+        await asyncio.wait_for(asyncio.gather(*(v.wait() for v in viewing)), 60)
     await asyncio.sleep(0.5)
     drivers = await asyncio.gather(*(driver(i, t) for i, t in enumerate(tokens)))
     stop.set()
