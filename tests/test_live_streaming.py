@@ -175,6 +175,21 @@ def test_a_frame_updates_each_moving_batch_in_one_message(scene, streamer):
             assert set(message["updates"]) == {"batched_positions", "batched_wxyzs"}
 
 
+def test_a_frame_goes_out_without_a_flush_from_the_simulation_thread(scene, streamer, monkeypatch):
+    """viser's outgoing window is off for the scene, so a frame needs no flush event (one wakeup of
+    viser's event loop fewer per frame) and still reaches the viewer."""
+    flushes = []
+    monkeypatch.setattr(streamer._server, "flush", lambda: flushes.append(1))
+
+    def move_and_push() -> None:
+        _move_arm(scene)
+        streamer.push()
+
+    _, frames = _replay(streamer.port, frames_after=2, between=move_and_push)
+    assert all("/dynamic/cylinder" in pose_updates(messages) for messages in frames)
+    assert flushes == []
+
+
 def test_a_viewer_that_connects_later_sees_the_latest_poses(scene, streamer):
     for _ in range(4):
         _move_arm(scene)

@@ -1,8 +1,9 @@
 """Stream one scene to browsers through its own viser server on the loopback interface.
 
 The geometry goes out once, as instanced batches (see :mod:`server.live.geometry`); every frame
-afterwards sends only the moving batches' position and orientation arrays, then flushes viser's
-outgoing window so the frame leaves at once instead of waiting for the next 1/60 s window.
+afterwards sends only the moving batches' position and orientation arrays, one message per batch,
+and leaves at once: viser's 1/60 s outgoing window is off for the scene (see
+:func:`_send_without_window`).
 
 The viser server binds 127.0.0.1 on a free port that the operating system picks (port 0); the
 bound port is read back from the server. Participants never reach it directly: the web server
@@ -76,6 +77,22 @@ def _set_instance_poses(handle, positions: np.ndarray, wxyzs: np.ndarray) -> Non
     )
 
 
+def _send_without_window(server) -> bool:
+    """Have viser send the scene's messages as soon as they are queued rather than gathering
+    them into windows of 1/60 s; True if this viser allows it (else every frame must flush).
+
+    A frame's messages are queued together inside ``server.atomic()``, which viser releases as one
+    window when the block ends, so a window adds nothing here. Gathering one costs viser's event
+    loop a flush event from the simulation thread per frame and a 1/60 s timer after every frame
+    sent: about a fifth of its work at 33 frames/s.
+    """
+    buffer = getattr(getattr(server, "_websock_server", None), "_broadcast_buffer", None)
+    if buffer is None or not isinstance(getattr(buffer, "window_duration_sec", None), float):
+        return False
+    buffer.window_duration_sec = 0.0
+    return True
+
+
 def _no_share_url(verbose: bool = True) -> None:
     """Stands in for ``ViserServer.request_share_url``: a session's viewer is never shared."""
     return None
@@ -147,6 +164,7 @@ class SceneStreamer:
         self._dynamic_handles: list = []
         self._moving = _MovingInstances([])
         self._last_sent: list = []
+        self._unwindowed = False
         self.port: int | None = None
 
     # ---------------------------------------------------------------------------------------------
@@ -163,6 +181,7 @@ class SceneStreamer:
         # the message, see server/live/proxy.py).
         server.request_share_url = _no_share_url
         self._server = server
+        self._unwindowed = _send_without_window(server)
         self.port = int(server.get_port())
         server.gui.configure_theme(show_logo=False, show_share_button=False, dark_mode=False)
         server.gui.main_panel.minimize()
@@ -254,7 +273,8 @@ class SceneStreamer:
             with self._server.atomic():
                 for index, p, q in changed:
                     _set_instance_poses(self._dynamic_handles[index], p, q)
-            self._server.flush()
+            if not self._unwindowed:
+                self._server.flush()  # viser sends what is queued now, not at its next 1/60 s window
             for index, p, q in changed:
                 self._last_sent[index] = (p, q)
         elapsed = time.perf_counter() - started
