@@ -283,3 +283,20 @@ def test_the_viewer_relay_passes_camera_reports_only():
 def test_a_session_viewer_refuses_to_open_a_share_url(streamer):
     assert streamer._server.request_share_url() is None
     assert streamer._server._share_tunnel is None
+
+
+def test_the_relay_reads_a_browser_message_type_and_nothing_else():
+    import msgspec
+    from viser import _messages
+
+    from server.live.proxy import client_message_type
+
+    camera = _messages.ViewerCameraMessage(
+        wxyz=(1.0, 0.0, 0.0, 0.0), position=(1.0, 0.0, 0.5), fov=1.0, near=0.01, far=100.0,
+        image_height=600, image_width=800, look_at=(0.0, 0.0, 0.0), up_direction=(0.0, 0.0, 1.0),
+    )
+    assert client_message_type(_viser_bytes(camera)) == "ViewerCameraMessage"
+    assert client_message_type(_viser_bytes(_messages.ShareUrlRequest())) == "ShareUrlRequest"
+    for junk in (b"\xc1 not msgpack", b"", msgspec.msgpack.encode([1, 2]), msgspec.msgpack.encode({"type": 3}),
+                 msgspec.msgpack.encode({"kind": "ViewerCameraMessage"}), msgspec.msgpack.encode("ViewerCameraMessage")):
+        assert client_message_type(junk) is None

@@ -56,16 +56,26 @@ def viewer_html() -> tuple[bytes, bytes]:
 ALLOWED_CLIENT_MESSAGES = frozenset({"ViewerCameraMessage"})
 
 
+@functools.lru_cache(maxsize=1)
+def _type_decoder():
+    """A msgpack decoder that reads a message's ``type`` and skips the rest (its camera pose
+    and such are never built into Python objects: the relay forwards the bytes it got)."""
+    import msgspec
+
+    class Typed(msgspec.Struct):
+        type: str
+
+    return msgspec.msgpack.Decoder(Typed)
+
+
 def client_message_type(data: bytes) -> str | None:
     """The ``type`` of a browser→viser message (plain msgpack), or None if it is not one."""
     import msgspec
 
     try:
-        message = msgspec.msgpack.decode(data)
-    except msgspec.DecodeError:
+        return _type_decoder().decode(data).type
+    except msgspec.DecodeError:  # not msgpack, not a map, or no string "type"
         return None
-    kind = message.get("type") if isinstance(message, dict) else None
-    return kind if isinstance(kind, str) else None
 
 
 def accepted_client_frame(message: dict) -> bytes | None:
