@@ -78,9 +78,14 @@ def built(monkeypatch) -> list[SessionSnapshot]:
     return built
 
 
+class Runtime:
+    def session_lost(self, binding: Binding) -> None:
+        pass
+
+
 def run(session: Session) -> list[dict]:
     socket = Socket()
-    asyncio.run(participant_pages._send_status(socket, None, Binding(session), observe=False))
+    asyncio.run(participant_pages._send_status(socket, Runtime(), Binding(session), observe=False))
     return socket.texts
 
 
