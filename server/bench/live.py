@@ -441,13 +441,13 @@ def concurrency(n_sessions: int, *, seconds: float = 20.0, warmup_s: float = 4.0
         client_cpu_before = process_cpu_s(clients.process.pid)
         cpu_before, wall_before = time.process_time(), time.perf_counter()
         time.sleep(seconds)
-        wall = time.perf_counter() - wall_before
-        server_cpu_cores = (time.process_time() - cpu_before) / wall
-        session_cores = _cores(session_cpu_before, _session_cpu(served.app), wall)
+        window_s = time.perf_counter() - wall_before
+        server_cpu_cores = (time.process_time() - cpu_before) / window_s
+        session_cores = _cores(session_cpu_before, _session_cpu(served.app), window_s)
         client_cpu_after = process_cpu_s(clients.process.pid)
-        server_threads = _role_cores(server_threads_before, _roles(thread_cpu_s()), wall)
+        server_threads = _role_cores(server_threads_before, _roles(thread_cpu_s()), window_s)
         threads_after = _session_threads(served.app)
-        session_threads = [_role_cores(threads_before[k], threads_after[k], wall)
+        session_threads = [_role_cores(threads_before[k], threads_after[k], window_s)
                            for k in threads_after if k in threads_before]
         after = _session_counters(served.app)
         received = clients.result(timeout_s=60)
@@ -465,6 +465,9 @@ def concurrency(n_sessions: int, *, seconds: float = 20.0, warmup_s: float = 4.0
                 "stream_ms_per_frame": round(1000 * (stream1 - stream0) / frames, 3) if frames else None,
                 "holds_100hz": bool(ticks and abs(rtf - 1.0) <= 0.01 and missed / ticks < 0.001),
                 "cpu_cores": round(session_cores[key], 4) if key in session_cores else None,
+                # Per tick, the figure holds when a starved session ticks less than 100 times a second.
+                "cpu_ms_per_tick": round(1000 * session_cores[key] * window_s / ticks, 4)
+                if key in session_cores and ticks else None,
             })
         return {
             "sessions": n_sessions,
@@ -474,10 +477,12 @@ def concurrency(n_sessions: int, *, seconds: float = 20.0, warmup_s: float = 4.0
             "load_average_after": load_average(),
             "server_process_cpu_cores": round(server_cpu_cores, 3),
             "session_process_cpu_cores": _spread(list(session_cores.values())),
+            "session_process_cpu_ms_per_tick": _spread([s["cpu_ms_per_tick"] for s in per_session
+                                                        if s["cpu_ms_per_tick"] is not None]),
             "session_thread_cpu_cores": {role: round(float(np.mean([t.get(role, 0.0) for t in session_threads])), 4)
                                          for role in sorted({r for t in session_threads for r in t})},
             "server_thread_cpu_cores": server_threads,
-            "client_process_cpu_cores": round((client_cpu_after - client_cpu_before) / wall, 3)
+            "client_process_cpu_cores": round((client_cpu_after - client_cpu_before) / window_s, 3)
             if client_cpu_before is not None and client_cpu_after is not None else None,
             "holding_100hz": sum(s["holds_100hz"] for s in per_session),
             "all_hold": all(s["holds_100hz"] for s in per_session) and len(per_session) == n_sessions,
