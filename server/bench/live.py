@@ -428,7 +428,7 @@ def concurrency(n_sessions: int, *, seconds: float = 20.0, warmup_s: float = 4.0
     served = _serve(n_sessions, task=task, max_sessions=max(n_sessions, 1))
     try:
         clients = _run_clients(served, served.tokens, seconds=warmup_s + seconds + 1.5, mode="load")
-        deadline = time.monotonic() + 60
+        deadline = time.monotonic() + 120  # the viewers first, then the inputs: slow on a loaded machine
         while len([s for s in served.app.state.live.sessions().values() if s.snapshot().running]) < n_sessions:
             if time.monotonic() > deadline or not clients.alive():
                 raise RuntimeError("the simulated participants did not all start their trials")
