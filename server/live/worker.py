@@ -1,9 +1,10 @@
 """A live session in its own process, behind the same interface as :class:`LiveSession`
 (:class:`~server.live.contract.SessionHandle`).
 
-Python runs one thread at a time per process. A session costs about 0.13 of a core (100 ticks of
-physics, 50 pose frames and their serialisation per second), so six or seven sessions saturate one
-interpreter, and past that every tick waits for the lock and misses its deadline. In a process of
+Python runs one thread at a time per process. A session's process uses 0.06-0.08 of a core (100
+ticks of physics, 33 pose frames and their serialisation per second; ``bench-sessions`` reports it
+per thread), and in one interpreter six or seven sessions already contend for its lock until every
+tick waits for it and misses its deadline. In a process of
 its own each session has its own interpreter: its simulation thread competes only with its own
 viser server, and the operating system spreads the sessions over the cores.
 
