@@ -157,9 +157,11 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-def _serve(n_participants: int, *, task: str, max_sessions: int, same_origin_viewer: bool = False) -> Served:
+def _serve(n_participants: int, *, task: str, max_sessions: int, same_origin_viewer: bool = False,
+           isolation: str = "process") -> Served:
     """A migrated temporary database, a study with ``n_participants`` past their consent, and the
-    app on a free port (with ``same_origin_viewer``, the viewer is served from the pages' origin)."""
+    app on a free port (with ``same_origin_viewer``, the viewer is served from the pages' origin;
+    ``isolation`` is the live sessions', ``ray`` on the cluster this process joined)."""
     import uvicorn
 
     from server.api.app import create_app
@@ -176,6 +178,7 @@ def _serve(n_participants: int, *, task: str, max_sessions: int, same_origin_vie
                         viewer_base_url=base_url if same_origin_viewer else None)
     app = create_app(settings)
     app.state.max_live_sessions = max_sessions  # read when the app's lifespan starts
+    app.state.live_isolation = isolation
     source = BENCH_PROTOCOL.format(task=task)
     protocol = parse_protocol(source)
     with app.state.session_factory() as db:
@@ -351,13 +354,14 @@ def _session_counters(app) -> dict[str, tuple[int, int, float, float, int]]:
     return out
 
 
-def concurrency(n_sessions: int, *, seconds: float = 20.0, warmup_s: float = 4.0, task: str = "pick_place") -> dict[str, Any]:
+def concurrency(n_sessions: int, *, seconds: float = 20.0, warmup_s: float = 4.0, task: str = "pick_place",
+                isolation: str = "process") -> dict[str, Any]:
     """Run ``n_sessions`` participants at once through the whole stack; per-session timing.
 
     A session *holds 100 Hz* when its real-time factor is within 1.00 ± 0.01 and fewer than 0.1%
     of its ticks missed their deadline, over the measured window.
     """
-    served = _serve(n_sessions, task=task, max_sessions=max(n_sessions, 1))
+    served = _serve(n_sessions, task=task, max_sessions=max(n_sessions, 1), isolation=isolation)
     try:
         clients = _run_clients(served, served.tokens, seconds=warmup_s + seconds + 1.5, mode="load")
         deadline = time.monotonic() + 60
@@ -406,15 +410,17 @@ def concurrency(n_sessions: int, *, seconds: float = 20.0, warmup_s: float = 4.0
         _stop(served)
 
 
-def latency(*, probes: int = 100, load_sessions: int = 0, task: str = "pick_place") -> dict[str, Any]:
+def latency(*, probes: int = 100, load_sessions: int = 0, task: str = "pick_place",
+            isolation: str = "process") -> dict[str, Any]:
     """Input-message → pose-update latency, at the server and at the client, on loopback.
 
     Args:
         probes: Number of moves from rest to time.
         load_sessions: Other participants driving their own sessions at the same time.
         task: The scene.
+        isolation: The live sessions' (``ray``: on the cluster this process joined).
     """
-    served = _serve(1 + load_sessions, task=task, max_sessions=1 + load_sessions)
+    served = _serve(1 + load_sessions, task=task, max_sessions=1 + load_sessions, isolation=isolation)
     try:
         load = None
         if load_sessions:
@@ -435,7 +441,8 @@ def latency(*, probes: int = 100, load_sessions: int = 0, task: str = "pick_plac
             "server_input_to_pose_push": percentiles(server_side),
             "client_send_to_frame_received": percentiles(clients.get("latencies_s", [])),
             "tick_rate_hz": session.rate_hz,
-            "stream_rate_hz": session.rate_hz / session.stream_every,
+            # Not part of the session contract: a Ray session's handle does not know it.
+            "stream_rate_hz": session.rate_hz / session.stream_every if hasattr(session, "stream_every") else None,
         }
     finally:
         _stop(served)

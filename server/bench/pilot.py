@@ -24,17 +24,21 @@ from server.pilot.realtime import RealtimePilotError, run_realtime_pilot
 
 
 def benchmark(
-    protocol_path: str | Path, *, participants: int, seed: int = 0, checkpoint_dir: Path | None = None, log=None
+    protocol_path: str | Path, *, participants: int, seed: int = 0, checkpoint_dir: Path | None = None, log=None,
+    ray_address: str | None = None,
 ) -> dict[str, Any]:
     """Start ``teleop-study serve`` in a process of its own, on a fresh SQLite database in a
     temporary directory and a free port, run a realtime pilot of ``participants`` against it, stop
-    it, and return the pilot's summary and load figures."""
+    it, and return the pilot's summary and load figures. With ``ray_address`` the server runs its
+    live sessions on that cluster (``serve --ray``)."""
     with tempfile.TemporaryDirectory(prefix="teleop-pilot-bench-") as tmp:
         port = free_port()
         db_url = f"sqlite:///{Path(tmp) / 'bench.db'}"
         server_url = f"http://127.0.0.1:{port}"
         command = [sys.executable, "-m", "server.cli", "serve", "--db", db_url, "--port", str(port), "--no-demo",
                    "--environment", "production", "--max-sessions", str(max(participants, 1)), "--log-level", "error"]
+        if ray_address is not None:
+            command += ["--ray", ray_address]
         server = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
                                   env={**os.environ, "TELEOP_DATA_DIR": tmp})
         try:

@@ -44,6 +44,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--warmup", type=float, default=4.0, help="warm-up before measuring in s (default 4)")
     p.add_argument("--task", default="pick_place", help="registered task name (default pick_place)")
     p.add_argument("--per-session", action="store_true", help="include every session's figures")
+    add_cluster_bench_options(p)
+    p.add_argument("--probes", type=int, default=40,
+                   help="with --ray: input -> pose probes per session count, under the others' load (default 40)")
     p.set_defaults(func=cmd_sessions)
 
     p = subparsers.add_parser(
@@ -82,6 +85,22 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.set_defaults(func=cmd_browser)
 
 
+def add_cluster_bench_options(p: argparse.ArgumentParser) -> None:
+    """``--ray``, ``--ray-nodes`` and ``--slots-per-node`` of ``bench-sessions`` and ``bench-pilot``."""
+    # Not ``args.ray``: that one makes the CLI hand the command a Ray executor (server.cluster).
+    p.add_argument("--ray", dest="cluster_address", metavar="ADDRESS", default=None,
+                   help="also run the live sessions as Ray actors, after the same counts in processes, and "
+                   "compare: localN (N nodes on this machine, started for the run and stopped after; e.g. "
+                   "local2), auto or HOST:PORT (a running cluster)")
+    p.add_argument("--ray-nodes", type=int, nargs="+", default=None, metavar="N",
+                   help="with --ray localN: a local cluster of each node count in turn (e.g. 1 2)")
+    p.add_argument("--slots-per-node", type=int, default=4, metavar="K",
+                   help="with --ray localN: the session_slots (and one CPU) each local node declares (default 4)")
+    p.add_argument("--worker-niceness", type=int, default=0, metavar="NICE",
+                   help="with --ray localN: the nice value of the nodes' worker processes, the session actors "
+                   "(RAY_worker_niceness; default 0, as the web server; Ray's own default is 15)")
+
+
 def cmd_stream(args: argparse.Namespace) -> int:
     from server.bench.live import stream_cost
 
@@ -90,6 +109,19 @@ def cmd_stream(args: argparse.Namespace) -> int:
 
 
 def cmd_sessions(args: argparse.Namespace) -> int:
+    if args.cluster_address is not None:
+        from server.bench.cluster import sessions
+
+        result = sessions(args.sessions, address=args.cluster_address, ray_nodes=args.ray_nodes,
+                          slots_per_node=args.slots_per_node, seconds=args.seconds, warmup_s=args.warmup,
+                          probes=args.probes, task=args.task, worker_niceness=args.worker_niceness,
+                          log=lambda row: print(json.dumps(row), flush=True))
+        if not args.per_session:
+            for entry in result["series"]:
+                for run in entry["runs"]:
+                    run["concurrency"].pop("per_session", None)
+        print(json.dumps(result, indent=2, default=str), flush=True)
+        return 0
     from server.bench.live import concurrency
 
     results = []

@@ -50,6 +50,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--protocol", default=None, help="protocol YAML (default the demo study's)")
     p.add_argument("--participants", type=int, nargs="+", default=[4], help="participant counts to run (default 4)")
     p.add_argument("--seed", type=int, default=0, help="study seed (default 0)")
+    from server.commands.live import add_cluster_bench_options
+
+    add_cluster_bench_options(p)
     p.set_defaults(func=cmd_bench_pilot)
 
     p = subparsers.add_parser(
@@ -192,6 +195,14 @@ def cmd_bench_pilot(args: argparse.Namespace) -> int:
     protocol = args.protocol or get_settings().demo_protocol
     if min(args.participants) < 1:
         raise ConfigError(f"--participants must all be at least 1, got {args.participants}")
+    if args.cluster_address is not None:
+        from server.bench.cluster import pilot
+
+        result = pilot(protocol, args.participants, address=args.cluster_address, ray_nodes=args.ray_nodes,
+                       slots_per_node=args.slots_per_node, seed=args.seed, worker_niceness=args.worker_niceness,
+                       log=lambda line: print(line if isinstance(line, str) else json.dumps(line), file=sys.stderr))
+        print(json.dumps(result, indent=2, default=str))
+        return 0
     runs = []
     for n in args.participants:
         runs.append(benchmark(protocol, participants=n, seed=args.seed,
