@@ -78,9 +78,11 @@ def _nice() -> int:
 def test_a_local_clusters_workers_run_at_the_niceness_asked_for():
     ray = pytest.importorskip("ray", reason="the cluster extra is not installed")
     import os
+    import sys
 
     from server.cluster.local import NICENESS_ENV, local_cluster
 
+    ray.cloudpickle.register_pickle_by_value(sys.modules[__name__])  # the workers cannot import this module
     before = os.environ.get(NICENESS_ENV)
     with local_cluster(1, 1, worker_niceness=3) as address:
         ray.init(address=address)
