@@ -12,7 +12,8 @@ compares one node with two.
 
 Per Ray cluster the run first counts the sessions it *admits* (actors started until the next is
 refused: its capacity, which for a cluster should be the sum of its nodes'); a count above that is
-reported as not run. For each count it then reports, as :mod:`server.bench.live` does for the
+reported as not run, and a count whose sessions do not all start (the machine too busy) as
+failed; the run goes on. For each count it then reports, as :mod:`server.bench.live` does for the
 process isolation, how many sessions hold 100 Hz, their missed ticks and the input → pose latency
 at the server (which, for a Ray session, includes the input's hop from the web server to the
 actor: on one machine both use one monotonic clock), plus what the Ray path adds on its own:
@@ -204,10 +205,18 @@ def sessions(
                     if log is not None:
                         log(row)
                     continue
-                with _sampling(target) as hop:
-                    run = concurrency(count, seconds=seconds, warmup_s=warmup_s, task=task, isolation=target.isolation)
-                lat = latency(probes=probes, load_sessions=count - 1, task=task, isolation=target.isolation) \
-                    if probes > 0 else None
+                try:
+                    with _sampling(target) as hop:
+                        run = concurrency(count, seconds=seconds, warmup_s=warmup_s, task=task,
+                                          isolation=target.isolation)
+                    lat = latency(probes=probes, load_sessions=count - 1, task=task, isolation=target.isolation) \
+                        if probes > 0 else None
+                except RuntimeError as exc:  # the sessions did not all start: reported, the run goes on
+                    rows.append({"isolation": target.label, "sessions": count, "failed": str(exc),
+                                 "load_average": load_average()})
+                    if log is not None:
+                        log(rows[-1])
+                    continue
                 entry["runs"].append({"concurrency": run, "latency": lat, "hop": hop})
                 rows.append(_summary(target.label, run, lat, hop))
                 if log is not None:
@@ -227,6 +236,7 @@ def pilot(
     participant count against ``serve`` with its sessions in processes, then against ``serve --ray``
     on each cluster; the Ray hop is sampled from this process meanwhile."""
     from server.bench.pilot import benchmark
+    from server.pilot.realtime import RealtimePilotError
 
     if min(counts) < 1:
         raise ConfigError(f"--participants must all be at least 1, got {counts}")
@@ -243,9 +253,16 @@ def pilot(
                     continue
                 load_before = load_average()
                 started = time.perf_counter()
-                with _sampling(target) as hop:
-                    result = benchmark(protocol, participants=count, seed=seed, ray_address=cluster_address,
-                                       log=log)
+                try:
+                    with _sampling(target) as hop:
+                        result = benchmark(protocol, participants=count, seed=seed, ray_address=cluster_address,
+                                           log=log)
+                except RealtimePilotError as exc:  # reported, the run goes on
+                    rows.append({"isolation": target.label, "participants": count, "failed": str(exc),
+                                 "load_average": [load_before, load_average()]})
+                    if log is not None:
+                        log(rows[-1])
+                    continue
                 load = result["load"]
                 server = load.get("input_to_pose_server") or {}
                 row = {
