@@ -148,6 +148,7 @@ def _summary(label: str, run: dict[str, Any], lat: dict[str, Any] | None, hop: d
         "input_to_pose_server_p95_ms": server.get("p95_ms"),
         "input_to_pose_server_p99_ms": server.get("p99_ms"),
         "latency_probes": server.get("n"),
+        "viewer_frames_received_min": min(run.get("viewer_frames_received") or [0]),
         "load_average": [run["load_average_before"], run["load_average_after"]],
     }
     if hop is not None:
