@@ -86,7 +86,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def add_cluster_bench_options(p: argparse.ArgumentParser) -> None:
-    """``--ray``, ``--ray-nodes`` and ``--slots-per-node`` of ``bench-sessions`` and ``bench-pilot``."""
+    """``--ray``, ``--ray-nodes``, ``--slots-per-node`` and ``--worker-niceness`` of ``bench-sessions``
+    and ``bench-pilot`` (:mod:`server.bench.cluster`; its ``DEFAULT_SLOTS_PER_NODE`` is the 4 here,
+    not imported so that the CLI starts without the benchmarks)."""
     # Not ``args.ray``: that one makes the CLI hand the command a Ray executor (server.cluster).
     p.add_argument("--ray", dest="cluster_address", metavar="ADDRESS", default=None,
                    help="also run the live sessions as Ray actors, after the same counts in processes, and "
