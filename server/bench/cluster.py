@@ -187,13 +187,14 @@ def sessions(
     """
     if min(counts) < 1:
         raise ConfigError(f"--sessions must all be at least 1, got {counts}")
+    planned = targets(address, ray_nodes)
     # The first app a process serves gets its simulated viewers one frame each (the next ones all
     # of theirs), which would make the first series lighter than the others: a short run of one
     # session goes first, and its figures are dropped.
     concurrency(1, seconds=1.0, warmup_s=0.5, task=task)
     series = []
     rows = []
-    for target in targets(address, ray_nodes):
+    for target in planned:
         with _cluster(target, slots_per_node, join=True, worker_niceness=worker_niceness):
             entry: dict[str, Any] = {"isolation": target.label, "runs": []}
             capacity = None
