@@ -14,16 +14,16 @@ from server.live.remote import RemoteInput
 from server.live.worker import SessionProcess
 
 try:  # the cluster extra: a handle on a session in a Ray actor (needs no cluster to be built)
-    from server.cluster.sessions import RayInput, RaySession
+    from server.cluster.sessions import RaySession
 except ImportError:  # pragma: no cover - the dev environment has it
-    RayInput = RaySession = None
+    RaySession = None
 
 IMPLEMENTATIONS = [LiveSession, SessionProcess] + ([RaySession] if RaySession is not None else [])
 INPUTS = [InputChannel, lambda: RemoteInput(SessionProcess("contract"), 0.1)]
 INPUT_IDS = ["InputChannel", "RemoteInput"]
-if RaySession is not None:
-    INPUTS.append(lambda: RayInput(RaySession("contract"), 0.1))
-    INPUT_IDS.append("RayInput")
+if RaySession is not None:  # the Ray handle's input channel is a RemoteInput too
+    INPUTS.append(lambda: RaySession("contract").input)
+    INPUT_IDS.append("RaySession.input")
 
 
 def _members(protocol: type) -> dict[str, object]:

@@ -45,6 +45,7 @@ raises :class:`~server.live.manager.SessionLimitError`: the participant gets the
 from __future__ import annotations
 
 import collections
+import contextlib
 import itertools
 import logging
 import threading
@@ -55,18 +56,15 @@ from concurrent.futures import Executor, ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import ray
 import ray.exceptions
 
 from server.control.loop import Command
 from server.live.delivery import SerialLane
-from server.live.input import InputSample
 from server.live.manager import SessionLimitError
-from server.live.pacing import TimingStats
-from server.live.snapshot import IDLE, SessionSnapshot
-from server.live.streaming import StreamStats
-from server.live.trial import Interruption, LiveSessionError, SceneInfo, TickChunk, TrialResult, TrialSpec
+from server.live.remote import RemoteHandle
+from server.live.snapshot import SessionSnapshot
+from server.live.trial import LiveSessionError, TickChunk, TrialResult, TrialSpec
 
 log = logging.getLogger(__name__)
 
@@ -74,7 +72,9 @@ log = logging.getLogger(__name__)
 NAMESPACE = "teleop-study"
 #: The custom resource a node declares for the sessions it holds at 100 Hz.
 SLOT_RESOURCE = "session_slots"
-#: The CPU share each session asks for (``bench-sessions``: 0.13-0.16 of a core per session).
+#: The CPU share each session asks for: a session process uses 0.07-0.08 of a core at 100 Hz
+#: (``bench-sessions``, CPU per session process), and an actor serves the Ray calls of its polls, input
+#: and viewer relay besides. The node's ``session_slots`` are what bound its sessions.
 SESSION_CPUS = 0.15
 #: How long a poll waits in the actor for an event before it returns the state alone, in [s].
 POLL_WAIT_S = 0.1
@@ -415,44 +415,7 @@ class SessionActor:
 # ---- the handle in the web server ----------------------------------------------------------------
 
 
-class RayInput:
-    """The handle's side of the input channel: sends samples to the actor and answers
-    :meth:`sample` locally (what was last sent, and how long ago), as the process handle does."""
-
-    def __init__(self, owner: RaySession, watchdog_s: float) -> None:
-        self._owner = owner
-        self.watchdog_s = watchdog_s
-        self._latest = Command()
-        self._received_at: float | None = None
-        self._seq = itertools.count()
-
-    def submit(self, command: Command, *, received_at: float | None = None) -> None:
-        now = time.monotonic()
-        received = now if received_at is None else received_at
-        self._latest, self._received_at = command, received
-        packed = (command.axes, command.gripper, bool(command.mode), bool(command.reset), bool(command.start))
-        self._owner._fire("submit", self._owner.owner, next(self._seq), packed, received, now, self._owner.boot_id)
-
-    def clear(self) -> None:
-        self._latest, self._received_at = Command(gripper=self._latest.gripper), None
-
-    def sample(self, now: float | None = None) -> InputSample:
-        now = time.monotonic() if now is None else now
-        latest, received = self._latest, self._received_at
-        age = None if received is None else now - received
-        return InputSample(axes=latest.axes, trigger=latest.gripper, mode=bool(latest.mode), reset=bool(latest.reset),
-                           start=bool(latest.start), age_s=age, watchdog=age is None or age > self.watchdog_s)
-
-    @property
-    def watchdog_trips(self) -> int:
-        return int(self._owner._counters.get("watchdog_trips", 0))
-
-    @property
-    def messages(self) -> int:
-        return int(self._owner._counters.get("messages", 0))
-
-
-class RaySession:
+class RaySession(RemoteHandle):
     """A :class:`LiveSession` in a Ray actor; same interface (:class:`~server.live.contract.SessionHandle`).
 
     Args:
@@ -499,22 +462,18 @@ class RaySession:
         self.executor = executor or ThreadPoolExecutor(max_workers=1, thread_name_prefix="live-results")
         self._lane = SerialLane(self.executor)
         self.options = options
-        self.rate_hz = float(options.get("rate_hz", 100.0))
-        self.input = RayInput(self, float(options.get("watchdog_s", 0.1)))
+        self._init_remote(options)
+        self.stream_every = int(options.get("stream_every", 3))
         self.viewer_port: int | None = None  # the viewer is reached through the actor (serve_viewer)
+        self._input_seq = itertools.count()
         self.node_id: str | None = None
         #: The ``end_reason`` of an attempt this session's loss interrupts.
         self.lost_reason = "node_lost"
         self.joined = False
         self._actor = None
-        self._spec: TrialSpec | None = None
-        self._scene_info: SceneInfo | None = None
-        self._snapshot: SessionSnapshot = IDLE
-        self._counters: dict[str, Any] = {}
         self._remote_connections = 0
         self._input_owner: str | None = None
         self._connections = 0
-        self._local_error: str | None = None
         self._after = -1
         self._acked = -1
         self._lost = False
@@ -726,6 +685,10 @@ class RaySession:
         except ray.exceptions.RayError:
             pass  # the actor is gone: the poller notices and reports it
 
+    def _send_input(self, command: Command, received_at: float) -> None:
+        packed = (command.axes, command.gripper, bool(command.mode), bool(command.reset), bool(command.start))
+        self._fire("submit", self.owner, next(self._input_seq), packed, received_at, time.monotonic(), self.boot_id)
+
     def _get(self, ref, timeout_s: float = CALL_TIMEOUT_S):
         try:
             return ray.get(ref, timeout=timeout_s)
@@ -747,21 +710,6 @@ class RaySession:
         self._spec = spec
         self._scene_info = self._call("describe")["scene_info"]
 
-    def unload(self) -> None:
-        self._call("unload")
-        self._spec = None
-        self._scene_info = None
-
-    @property
-    def spec(self) -> TrialSpec | None:
-        return self._spec
-
-    def scene_info(self) -> SceneInfo | None:
-        return self._scene_info
-
-    @property
-    def last_error(self) -> str | None:
-        return self._local_error or self._counters.get("last_error")
 
     def connect(self) -> None:
         actor = self._running_actor()
@@ -800,65 +748,17 @@ class RaySession:
         """Whether a participant's input is connected to the session, on any web server."""
         return self._connections > 0 or self._remote_connections > 0
 
-    def start_trial(self) -> None:
-        self._call("start_trial")
-
-    def end_trial(self) -> None:
-        self._call("end_trial")
-
-    def abort_trial(self) -> None:
-        self._call("abort_trial")
-
-    def reset_episode(self) -> None:
-        self._call("reset_episode")
-
-    def interrupt_trial(self, why: Interruption) -> bool:
-        try:
-            return bool(self._call("interrupt_trial", why))
-        except LiveSessionError:
-            return False
-
-    def snapshot(self) -> SessionSnapshot:
-        return self._snapshot
-
-    def arm_q(self) -> np.ndarray | None:
-        return self._call("arm_q")
-
-    def counters(self) -> dict[str, Any]:
-        """Fresh counters from the actor (one round trip)."""
-        return self._call("counters")
-
-    def viewer_clients(self) -> int:
-        return int(self._counters.get("viewer_clients", 0))
-
-    def stream_stats(self) -> StreamStats:
-        stats = StreamStats()
-        stats.frames = int(self._counters.get("stream_frames", 0))
-        stats.total_s = float(self._counters.get("stream_total_s", 0.0))
-        return stats
-
-    @property
-    def timing(self) -> TimingStats:
-        timing = TimingStats()
-        timing.ticks = int(self._counters.get("ticks", 0))
-        timing.missed = int(self._counters.get("missed", 0))
-        timing.skipped = int(self._counters.get("skipped", 0))
-        return timing
 
     @property
     def latencies(self) -> collections.deque:
         return collections.deque(self.counters().get("latencies_s", ()), maxlen=1000)
 
-    def real_time_factor(self) -> float:
-        return float(self._counters.get("real_time_factor", float("nan")))
 
     # ---- the viewer ------------------------------------------------------------------------------
 
     async def serve_viewer(self, websocket) -> None:
         """Relay an authorised browser viewer websocket through the actor to its viser server."""
-        from starlette.websockets import WebSocketDisconnect
-
-        from server.live.proxy import accepted_client_frame, viser_subprotocol
+        from server.live.proxy import pump_viewer, viser_subprotocol
 
         actor = self._actor
         protocol = viser_subprotocol(websocket)
@@ -872,39 +772,22 @@ class RaySession:
             return
         await websocket.accept(subprotocol=protocol)
 
-        async def to_browser() -> None:
+        async def frames():
             while True:
-                frames = await actor.viewer_recv.remote(link, 1.0)
-                if frames is None:
+                batch = await actor.viewer_recv.remote(link, 1.0)
+                if batch is None:
                     return
-                for frame in frames:
-                    await websocket.send_bytes(frame)
+                for frame in batch:
+                    yield frame
 
-        async def to_viser() -> None:
-            while True:
-                message = await websocket.receive()
-                if message["type"] == "websocket.disconnect":
-                    return
-                data = accepted_client_frame(message)
-                if data is not None:
-                    actor.viewer_send.remote(link, data)
+        async def send(data: bytes) -> None:
+            actor.viewer_send.remote(link, data)  # in order, not waited for
 
-        import asyncio
-        import contextlib
-
-        tasks = [asyncio.create_task(to_browser()), asyncio.create_task(to_viser())]
         try:
-            await asyncio.wait(tasks, return_when=asyncio.FIRST_COMPLETED)
+            await pump_viewer(websocket, send, frames(), errors=(ray.exceptions.RayError,))
         finally:
-            for task in tasks:
-                task.cancel()
-            for task in tasks:
-                with contextlib.suppress(asyncio.CancelledError, WebSocketDisconnect, ray.exceptions.RayError, RuntimeError):
-                    await task
             with contextlib.suppress(ray.exceptions.RayError):
                 actor.viewer_close.remote(link)
-            with contextlib.suppress(RuntimeError, WebSocketDisconnect):
-                await websocket.close()
 
 
 def _kill(actor) -> None:  # noqa: ANN001 (an actor handle)

@@ -13,6 +13,7 @@ import asyncio
 import contextlib
 import functools
 import gzip
+from collections.abc import AsyncIterator, Awaitable, Callable
 from importlib import resources
 
 from starlette.websockets import WebSocket, WebSocketDisconnect
@@ -119,6 +120,28 @@ async def relay_viewer(websocket: WebSocket, port: int | None) -> None:
         return
     await websocket.accept(subprotocol=protocol)
 
+    async def frames() -> AsyncIterator[bytes]:
+        async for frame in upstream:
+            if isinstance(frame, bytes):
+                yield frame
+
+    try:
+        await pump_viewer(websocket, upstream.send, frames(), errors=(websockets.exceptions.ConnectionClosed,))
+    finally:
+        await upstream.close()
+
+
+async def pump_viewer(
+    websocket: WebSocket,
+    send: Callable[[bytes], Awaitable[None]],
+    frames: AsyncIterator[bytes],
+    *,
+    errors: tuple[type[BaseException], ...] = (),
+) -> None:
+    """Copy ``frames`` (viser's messages) to the accepted browser ``websocket``, and the browser's
+    messages that may reach viser (:func:`accepted_client_frame`) to ``send``, until either side
+    ends; then close the browser's websocket. ``errors`` are the upstream's own ways of ending."""
+
     async def browser_to_viser() -> None:
         while True:
             message = await websocket.receive()
@@ -126,12 +149,11 @@ async def relay_viewer(websocket: WebSocket, port: int | None) -> None:
                 return
             data = accepted_client_frame(message)
             if data is not None:
-                await upstream.send(data)
+                await send(data)
 
     async def viser_to_browser() -> None:
-        async for frame in upstream:
-            if isinstance(frame, bytes):
-                await websocket.send_bytes(frame)
+        async for frame in frames:
+            await websocket.send_bytes(frame)
 
     tasks = [asyncio.create_task(browser_to_viser()), asyncio.create_task(viser_to_browser())]
     try:
@@ -140,10 +162,7 @@ async def relay_viewer(websocket: WebSocket, port: int | None) -> None:
         for task in tasks:
             task.cancel()
         for task in tasks:
-            with contextlib.suppress(
-                asyncio.CancelledError, WebSocketDisconnect, websockets.exceptions.ConnectionClosed, RuntimeError
-            ):
+            with contextlib.suppress(asyncio.CancelledError, WebSocketDisconnect, RuntimeError, *errors):
                 await task
-        await upstream.close()
         with contextlib.suppress(RuntimeError, WebSocketDisconnect):
             await websocket.close()
