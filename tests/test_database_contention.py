@@ -154,6 +154,27 @@ def test_a_trial_result_that_meets_a_locked_database_is_stored_when_the_lock_fre
             assert trial.status == "completed"
 
 
+def test_a_start_press_that_meets_a_locked_database_begins_the_trial_when_the_lock_frees(tmp_path):
+    """With many sessions storing ticks on SQLite, recording a new attempt can wait past the lock
+    timeout: the start is tried again, under the same idempotency key (one attempt, not two)."""
+    settings = make_settings(tmp_path, sqlite_busy_timeout_ms=200)
+    app = build_app(settings)
+    origin = {"origin": "http://testserver"}
+    with TestClient(app) as client:
+        (person,) = create_study(app, PROTOCOL, 1, "http://testserver")
+        pass_intro(client, person.token)
+        with client.websocket_connect(f"/p/{person.token}/input", headers=origin) as ws:
+            status_until(ws, lambda s: s["state"] == "ready")
+            _hold_write_lock(tmp_path / "study.db", seconds=1.2)
+            ws.send_text(encode_input(1, (0, 0), start=True))
+            ws.send_text(encode_input(2, (0, 0)))
+            status_until(ws, lambda s: s["state"] == "running", timeout_s=30)
+        with app.state.session_factory() as db:
+            participant = db.scalars(select(Participant)).one()
+            attempts = db.scalars(select(Trial.attempt).where(Trial.participant_id == participant.id)).all()
+        assert attempts == [1]
+
+
 def test_storing_gives_up_after_its_tries_and_says_so(tmp_path):
     """The last failure is raised, so the session's HUD says that saving failed."""
     settings = make_settings(tmp_path, sqlite_busy_timeout_ms=50)

@@ -165,16 +165,21 @@ class WebRuntime:
             spec = session.spec
             n_modes = snapshot.n_modes
 
-            def begin() -> int:
+            key = participation.new_idempotency_key()  # one for every try: a retry begins the same attempt
+            began: list[int] = []
+
+            def begin() -> None:
                 with self.session_factory() as db:
                     participant = db.get(Participant, binding.participant_id)
                     trial = runs.begin_trial(
-                        db, participant, spec.key, idempotency_key=participation.new_idempotency_key(),
+                        db, participant, spec.key, idempotency_key=key,
                         visit_id=binding.visit_id, n_modes=n_modes, control_rate_hz=session.rate_hz,
                     )
-                    return trial.id
+                    began.append(trial.id)
 
-            trial_id = await run_in_threadpool(begin)
+            # A database busy with the other sessions' ticks (SQLite's one writer) is waited for.
+            await run_in_threadpool(participation.until_saved, begin)
+            trial_id = began[-1]
             binding.trial_id = trial_id
             try:
                 session.start_trial()
