@@ -32,7 +32,7 @@ def site(tmp_path_factory):
     # Sixteen slots: a participant's session keeps its slot for a while after their page closed.
     app = build_app(make_settings(tmp_path_factory.mktemp("online"), max_live_sessions=16))
     with ServerThread(app, free_port()) as server:
-        yield app, server, create_study(app, PROTOCOL, 8, server.url)
+        yield app, server, create_study(app, PROTOCOL, 9, server.url)
 
 
 def session_getter(app, token):
@@ -465,7 +465,7 @@ def test_a_session_that_dies_mid_trial_is_explained_and_tried_again(site, browse
     from server.storage.tables import TickBatch, Trial
 
     app, server, people = site
-    person = people[5]
+    person = people[8]  # its own participant: the others' belong to the tests above
     complete_page_steps(server.url, person.token)
     context, page, session = open_trial(browser, f"{server.url}/p/{person.token}", (900, 600),
                                         session_getter(app, person.token))
