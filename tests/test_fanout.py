@@ -51,7 +51,9 @@ def test_every_batch_command_takes_ray():
     parser = build_parser()
     for command in FAN_OUT_COMMANDS:
         assert "--ray" in parser._subparsers._group_actions[0].choices[command].format_usage(), command
-    assert "--ray" not in parser._subparsers._group_actions[0].choices["serve"].format_usage()
+    # serve's --ray places its live sessions on a cluster; it is no batch command and gets no executor.
+    serve = parser.parse_args(["serve", "--ray", "auto"])
+    assert serve.live_ray == "auto" and not hasattr(serve, "ray")
 
 
 def test_the_address_comes_from_the_option_then_the_environment(monkeypatch):

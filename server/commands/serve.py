@@ -43,7 +43,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--max-sessions", type=int, default=None,
                    help="participants on a trial page at once (default 8; one process each; with --ray "
                    "the cluster's room bounds them instead)")
-    p.add_argument("--ray", metavar="ADDRESS", default=None,
+    # Its own destination: the batch commands' --ray (args.ray) hands them a Ray executor; serve's
+    # sessions join the cluster themselves.
+    p.add_argument("--ray", dest="live_ray", metavar="ADDRESS", default=None,
                    help="run each live session in a Ray actor on the cluster at ADDRESS: auto (the cluster "
                    "this machine joined with `ray start`), HOST:PORT of the head, or local (a private "
                    "one); default $TELEOP_RAY_ADDRESS, else one process per session on this machine")
@@ -168,7 +170,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
 
     settings = get_settings(
         host=args.host, port=args.port, database_url=args.db, public_base_url=args.base_url,
-        environment=args.environment, max_live_sessions=args.max_sessions, ray_address=args.ray,
+        environment=args.environment, max_live_sessions=args.max_sessions, ray_address=args.live_ray,
     )
     still_running = None
     if settings.ray_address:
