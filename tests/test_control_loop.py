@@ -156,6 +156,39 @@ def test_tick_records_have_the_documented_columns(loop):
     assert np.linalg.norm(quat) == pytest.approx(1.0)
 
 
+def test_every_expanded_row_is_the_forward_kinematics_of_its_own_state(loop):
+    """The expansion reuses one scratch state for every row and builds the columns at the end:
+    each row must still carry its own row's poses (checked against a fresh state per row), and a
+    second expansion of the same rows gives the same table."""
+    import mujoco
+
+    loop.start_trial()
+    for i in range(30):
+        loop.tick(Command(axes=(0.8 * np.sin(i / 4), 0.6), gripper=float(i % 2)))
+    log = loop.log
+    raw = log.raw()
+    first, again = log.columns_of(raw), log.columns_of(raw)
+    model, handles = loop.scene.model, loop.scene.handles
+    names = list(loop.scene.task.object_names)
+    ids = loop.scene.object_body_ids
+    assert names and len(raw) == 30
+    for i, row in enumerate(raw):
+        data = mujoco.MjData(model)
+        data.qpos[:] = row[log.qpos_cols]
+        mujoco.mj_kinematics(model, data)
+        quat = np.zeros(4)
+        mujoco.mju_mat2Quat(quat, data.site_xmat[handles.ee_site_id])
+        expected = {"ee_x": data.site_xpos[handles.ee_site_id][0], "ee_z": data.site_xpos[handles.ee_site_id][2],
+                    "ee_qw": quat[0], "ee_qz": quat[3]}
+        for name, body in zip(names, ids):
+            for axis, value in zip(("x", "y", "z", "qw", "qx", "qy", "qz"), (*data.xpos[body], *data.xquat[body])):
+                expected[f"obj_{name}_{axis}"] = value
+        for column, value in expected.items():
+            assert first[column][i] == value, (i, column)
+    for column in first:
+        np.testing.assert_array_equal(first[column], again[column])
+
+
 # ---- buttons and events -------------------------------------------------------------------------
 
 

@@ -93,6 +93,21 @@ def test_the_watchdog_stops_the_axes_but_holds_the_gripper():
     assert not channel.sample().watchdog
 
 
+def test_a_stale_command_keeps_the_gripper_of_the_latest_message_and_the_age_counts_from_it():
+    clock = FakeClock()
+    channel = InputChannel(watchdog_s=0.1, clock=clock)
+    assert channel.age_s() is None
+    for gripper in (0.8, 0.2):
+        channel.submit(Command(axes=(0.5, 0.5), gripper=gripper))
+        clock.now += 0.25
+        assert channel.age_s() == 0.25
+        assert channel.next_command() == Command(gripper=gripper)  # neutral axes, this message's grip
+    held = Command(axes=(0.3, -0.2), gripper=0.4, mode=True)
+    channel.submit(held)
+    channel.next_command()  # the press
+    assert channel.next_command() == Command(axes=(0.3, -0.2), gripper=0.4)  # held, not pressed again
+
+
 def test_without_any_input_the_command_is_neutral():
     channel = InputChannel(clock=FakeClock())
     assert channel.next_command() == Command()

@@ -4,12 +4,14 @@ concurrency), idempotency, resume after a crash, and durability under kill -9.""
 from __future__ import annotations
 
 import collections
+import io
 import json
 import os
 import signal
 import subprocess
 import sys
 import textwrap
+import zipfile
 from pathlib import Path
 
 import numpy as np
@@ -127,6 +129,21 @@ def test_tick_batches_round_trip():
     assert decoded["mode"].dtype.kind == "i"
     for name, values in columns.items():
         np.testing.assert_array_equal(decoded[name], values)
+
+
+def test_tick_batches_are_stored_uncompressed_and_compressed_ones_still_read_back():
+    columns = {"t": np.arange(50) / 100.0, "mode": np.zeros(50, dtype=int), "q_0": np.sin(np.arange(50))}
+    blob, _, _ = encode_batch(columns)
+    with zipfile.ZipFile(io.BytesIO(blob)) as archive:
+        assert {info.compress_type for info in archive.infolist()} == {zipfile.ZIP_STORED}
+    earlier = io.BytesIO()
+    np.savez_compressed(earlier, **columns)  # what batches stored before looked like
+    for stored in (blob, earlier.getvalue()):
+        decoded = decode_batch(stored)
+        assert list(decoded) == list(columns)
+        for name, values in columns.items():
+            np.testing.assert_array_equal(decoded[name], values)
+            assert decoded[name].dtype == values.dtype
 
 
 @pytest.mark.parametrize(

@@ -52,7 +52,7 @@ import threading
 import time
 import uuid
 from collections.abc import Callable
-from concurrent.futures import Executor, ThreadPoolExecutor
+from concurrent.futures import Executor
 from pathlib import Path
 from typing import Any
 
@@ -60,7 +60,7 @@ import ray
 import ray.exceptions
 
 from server.control.loop import Command
-from server.live.delivery import SerialLane
+from server.live.delivery import SerialLane, delivery_pool
 from server.live.manager import SessionLimitError
 from server.live.remote import RemoteHandle
 from server.live.snapshot import SessionSnapshot
@@ -199,7 +199,7 @@ class SessionActor:
         self._viewers: dict[str, _ViewerLink] = {}
         self._boot_id = _boot_id()
         self._lock = threading.RLock()
-        self._results = ThreadPoolExecutor(max_workers=1, thread_name_prefix="live-results")
+        self._results = delivery_pool()
         self.session = LiveSession(
             session_id, on_trial_end=lambda result: self._emit("trial_end", result), executor=self._results,
             confirm_delivery=True, on_ticks=(lambda chunk: self._emit("ticks", chunk)) if stream_ticks else None,
@@ -459,7 +459,7 @@ class RaySession(RemoteHandle):
         self.resources = dict(resources or {})
         self.boot_id = _boot_id()
         self._own_executor = executor is None
-        self.executor = executor or ThreadPoolExecutor(max_workers=1, thread_name_prefix="live-results")
+        self.executor = executor or delivery_pool()
         self._lane = SerialLane(self.executor)
         self.options = options
         self._init_remote(options)

@@ -23,6 +23,7 @@ enforced here, on the server's clock of simulated time.
 from __future__ import annotations
 
 import math
+import threading
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -161,6 +162,10 @@ class TickLog:
         self.cmd_cols = slice(h + nq + nv, h + nq + nv + n)
         self._data = np.zeros((capacity, h + nq + nv + n))
         self._n = 0
+        #: The kinematics' scratch state, made at the first expansion (a log may be expanded on
+        #: a delivery thread while the loop's thread records; one expansion at a time).
+        self._scratch: mujoco.MjData | None = None
+        self._scratch_lock = threading.Lock()
 
     def columns(self) -> list[str]:
         n = self.n_joints
@@ -197,21 +202,29 @@ class TickLog:
         kinematics run here, so a caller may expand rows off the simulation thread."""
         h = self._handles
         qpos, qvel = raw[:, self.qpos_cols], raw[:, self.qvel_cols]
-        n_obj = len(self._object_ids)
-        kinematic = np.zeros((len(raw), 8 + 7 * n_obj))  # ee pose, gripper, objects
-        scratch = mujoco.MjData(self._model)
-        quat = np.zeros(4)
-        for i in range(len(raw)):
-            scratch.qpos[:] = qpos[i]
-            mujoco.mj_kinematics(self._model, scratch)
-            kinematic[i, 0:3] = scratch.site_xpos[h.ee_site_id]
-            mujoco.mju_mat2Quat(quat, scratch.site_xmat[h.ee_site_id])
-            kinematic[i, 3:7] = quat
-            kinematic[i, 7] = 2.0 * qpos[i, self._finger_qadr]
-            if n_obj:
-                kinematic[i, 8:] = np.hstack(
-                    [scratch.xpos[self._object_ids], scratch.xquat[self._object_ids]]
-                ).ravel()
+        n, ids = len(raw), self._object_ids
+        # Per row only what needs the row's kinematics is copied out; the columns are built from
+        # those arrays afterwards (once per chunk rather than once per row).
+        ee_pos, ee_mat = np.empty((n, 3)), np.empty((n, 9))
+        obj_pos, obj_quat = np.empty((n, len(ids), 3)), np.empty((n, len(ids), 4))
+        with self._scratch_lock:
+            if self._scratch is None:
+                self._scratch = mujoco.MjData(self._model)  # kinematics read qpos (and mocap) only
+            scratch, model, site = self._scratch, self._model, h.ee_site_id
+            for i in range(n):
+                scratch.qpos[:] = qpos[i]
+                mujoco.mj_kinematics(model, scratch)
+                ee_pos[i] = scratch.site_xpos[site]
+                ee_mat[i] = scratch.site_xmat[site]
+                if len(ids):
+                    obj_pos[i] = scratch.xpos[ids]
+                    obj_quat[i] = scratch.xquat[ids]
+        ee_quat = np.empty((n, 4))
+        for i in range(n):
+            mujoco.mju_mat2Quat(ee_quat[i], ee_mat[i])
+        fingers = 2.0 * qpos[:, self._finger_qadr : self._finger_qadr + 1]
+        objects = np.concatenate([obj_pos, obj_quat], axis=2).reshape(n, 7 * len(ids))  # x y z qw qx qy qz each
+        kinematic = np.hstack([ee_pos, ee_quat, fingers, objects])  # ee pose, gripper, objects
         return np.hstack(
             [
                 raw[:, : len(self.HEADER)],
@@ -417,9 +430,7 @@ class ControlLoop:
         grip = command.gripper if active else 0.0
         data.ctrl[self._grip_act] = self.scene.robot.gripper_ctrl(grip)
 
-        model = self.model
-        for _ in range(self.config.substeps):
-            mujoco.mj_step(model, data)
+        mujoco.mj_step(self.model, data, self.config.substeps)
 
         if not active:
             return status

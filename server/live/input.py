@@ -173,6 +173,7 @@ class InputChannel:
         self._clock = clock
         self._lock = threading.Lock()
         self._latest = Command()
+        self._neutral = Command()  # the stale tick's command, kept while the gripper stays
         self._received_at: float | None = None
         self._held = {"mode": False, "reset": False, "start": False}
         #: Presses of the loop's buttons not yet handed to a tick.
@@ -231,9 +232,27 @@ class InputChannel:
                 else:
                     buttons[name] = False
                 self._emitted[name] = buttons[name]
+        if not (buttons["mode"] or buttons["reset"]):
+            # The common tick: no press to hand on. The latest command, validated when it came,
+            # is this tick's as it stands once its buttons are up (the loop's buttons act only
+            # through the presses above).
+            if stale:
+                if self._neutral.gripper != latest.gripper:
+                    self._neutral = Command(gripper=latest.gripper)
+                return self._neutral
+            if latest.mode or latest.reset or latest.start:
+                return Command(axes=latest.axes, gripper=latest.gripper)
+            return latest
         if stale:
             return Command(axes=(0.0, 0.0), gripper=latest.gripper, **buttons)
         return Command(axes=latest.axes, gripper=latest.gripper, **buttons)
+
+    def age_s(self, now: float | None = None) -> float | None:
+        """Time since the latest valid input in [s], None before the first."""
+        received = self._received_at
+        if received is None:
+            return None
+        return (self._clock() if now is None else now) - received
 
     def sample(self, now: float | None = None) -> InputSample:
         now = self._clock() if now is None else now

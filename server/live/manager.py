@@ -19,6 +19,7 @@ from typing import Literal
 
 from server.kernel.errors import ConfigError, TeleopStudyError
 from server.live.contract import SessionHandle
+from server.live.delivery import delivery_pool
 from server.live.session import LiveSession
 from server.live.worker import SessionProcess
 from server.live.trial import TrialResult
@@ -92,7 +93,7 @@ class SessionManager:
     def start(self) -> None:
         """Start the worker pool and the idle reaper."""
         if self._executor is None:
-            self._executor = ThreadPoolExecutor(max_workers=2, thread_name_prefix="live-results")
+            self._executor = delivery_pool(2)
         if self._reaper is None:
             self._stopping.clear()
             self._reaper = threading.Thread(target=self._reap_forever, name="live-reaper", daemon=True)

@@ -537,7 +537,7 @@ class LiveSession:
                 self._finish(prepared, interruption=None)
             elif loop.status.trial_active:
                 # Silence counts from the last message, or from the start if none came since.
-                age = channel.sample(now).age_s
+                age = channel.age_s(now)
                 since_start = now - (prepared.started_monotonic or now)
                 silence = since_start if age is None else min(age, since_start)
                 if silence > self.interrupt_after_s:

@@ -35,12 +35,12 @@ import multiprocessing
 import threading
 import time
 from collections.abc import Callable, Iterator
-from concurrent.futures import Executor, Future, ThreadPoolExecutor
+from concurrent.futures import Executor, Future
 from typing import Any
 
 from server.control.loop import Command
 from server.live.session import LiveSession
-from server.live.delivery import SerialLane
+from server.live.delivery import SerialLane, delivery_pool
 from server.live.remote import RemoteHandle
 from server.live.snapshot import SessionSnapshot
 from server.live.trial import LiveSessionError, TickChunk, TrialResult, TrialSpec
@@ -120,7 +120,7 @@ class _Outbox:
 def _child_main(conn, session_id: str, options: dict[str, Any], stream_ticks: bool = False) -> None:
     outbox = _Outbox(conn)
     send = outbox.send
-    results = ThreadPoolExecutor(max_workers=1, thread_name_prefix="live-results")
+    results = delivery_pool()
     session = LiveSession(
         session_id, on_trial_end=lambda result: send(("trial_end", result)), executor=results,
         confirm_delivery=True, on_ticks=(lambda chunk: send(("ticks", chunk))) if stream_ticks else None,
@@ -199,7 +199,7 @@ class SessionProcess(RemoteHandle):
         self.on_trial_end = on_trial_end
         self.on_ticks = on_ticks
         self._own_executor = executor is None
-        self.executor = executor or ThreadPoolExecutor(max_workers=1, thread_name_prefix="live-results")
+        self.executor = executor or delivery_pool()
         self._lane = SerialLane(self.executor)
         self.options = options
         self._init_remote(options)

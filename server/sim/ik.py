@@ -56,7 +56,9 @@ class DifferentialIK:
     def weights(self, q: np.ndarray) -> np.ndarray:
         """Per-joint weights in [min_weight, 1], shape (n,)."""
         distance = np.minimum(q - self.q_lower, self.q_upper - q)
-        return np.clip(distance / self.limit_zone, self.min_weight, 1.0)
+        distance /= self.limit_zone
+        np.maximum(distance, self.min_weight, out=distance)  # np.clip's, without its overhead
+        return np.minimum(distance, 1.0, out=distance)
 
     def solve(self, q: np.ndarray, twist: np.ndarray) -> np.ndarray:
         """Joint velocities in [rad/s], shape (n,), realising ``twist`` (6,) at ``q`` (n,)."""

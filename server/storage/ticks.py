@@ -1,9 +1,15 @@
-"""Tick logs in batches: one ``tick_batches`` row holds a few hundred ticks as a compressed ``.npz``.
+"""Tick logs in batches: one ``tick_batches`` row holds a few hundred ticks as an ``.npz``.
 
 A batch is a mapping ``column -> (n,) array`` with the control loop's columns (``t``, ``axis_0``,
 ``axis_1``, ``gripper_cmd``, buttons, ``mode``, ``q_i``, ``qdot_i``, ``qdot_cmd_i``, ``ee_*``,
 ``gripper_pos``, ``obj_<name>_*``); every column has the same length. Arrays are stored with their
 own dtype (float64 for measurements, integers for modes and buttons) and read back without pickle.
+
+Batches are written uncompressed: deflate saves under a fifth of a batch of simulated measurements
+(46 kB -> 37.5 kB for a second of ``pick_place``: float64 state barely compresses) and costs three
+times the encoding (3.7 ms against 1.2 ms a batch, one batch per running session per second, on
+the web server's storage thread). :func:`decode_batch` reads both, so batches stored compressed
+by earlier versions read back unchanged.
 """
 
 from __future__ import annotations
@@ -56,10 +62,10 @@ def check_batch(columns: Mapping[str, np.ndarray]) -> tuple[dict[str, np.ndarray
 
 
 def encode_batch(columns: Mapping[str, np.ndarray]) -> tuple[bytes, list[str], int]:
-    """Compress a batch; returns the blob, the column names in order, and the tick count."""
+    """Encode a batch; returns the blob, the column names in order, and the tick count."""
     arrays, n = check_batch(columns)
     buffer = io.BytesIO()
-    np.savez_compressed(buffer, **arrays)
+    np.savez(buffer, **arrays)
     return buffer.getvalue(), list(arrays), n
 
 
