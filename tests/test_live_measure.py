@@ -8,7 +8,7 @@ import sys
 import threading
 
 from server.bench.live import _roles, _thread_role
-from server.live.measure import process_cpu_s, thread_cpu_s
+from server.live.measure import miss_bursts, process_cpu_s, thread_cpu_s
 
 
 def _spin(n: int = 300_000) -> int:
@@ -44,3 +44,19 @@ def test_thread_names_map_to_what_the_threads_do():
     assert _thread_role("live-pipe-particip") == "session pipes"
     assert _roles({"live-results_0": 1.0, "live-results_1": 0.5, "MainThread": 0.25}) == {
         "results": 1.5, "MainThread": 0.25}
+
+
+def test_missed_ticks_that_many_sessions_share_are_told_from_lone_ones():
+    start = 1000.0
+    times = {f"s{i}": [] for i in range(8)}
+    for i in range(6):  # six of eight sessions miss within 60 ms of each other, 2 s into the window
+        times[f"s{i}"] += [1002.0 + 0.01 * i, 1002.05]
+    times["s7"] += [1005.0, 1009.0]  # one session alone, twice
+    times["s6"] += [1005.5]
+    report = miss_bursts(times, start=start)
+    assert report["missed"] == 15
+    assert report["in_shared_bursts"] == 12
+    top = report["bursts"][0]
+    assert top == {"at_s": 2.0, "span_s": 0.05, "sessions": 6, "missed": 12}
+    assert [b["missed"] for b in report["bursts"]] == [12, 1, 1, 1]
+    assert miss_bursts({"a": [], "b": []}, start=start) == {"missed": 0, "in_shared_bursts": 0, "bursts": []}

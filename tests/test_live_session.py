@@ -154,10 +154,15 @@ def test_ticks_that_overrun_their_deadline_are_counted_and_timed(session, result
         time.sleep(0.015)
         return original(*args, **kwargs)
 
+    assert session.missed_tick_times() == []
     loop.tick = slow_tick
+    started = time.time()
     drive(session, (0.0, 0.0), 0.6)
     session.end_trial()
     timing = results.wait().timing
+    missed_at = session.missed_tick_times()  # wall-clock times, for the benchmarks
+    assert len(missed_at) >= timing["missed_ticks"] and missed_at == sorted(missed_at)
+    assert started <= missed_at[0] and missed_at[-1] <= time.time()
     assert timing["missed_ticks"] >= timing["ticks"] - 2 > 10
     assert timing["skipped_ticks"] > 0, "falling ever further behind, the thread skips ahead"
     assert timing["real_time_factor"] < 0.9

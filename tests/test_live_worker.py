@@ -79,3 +79,18 @@ def test_the_handle_keeps_its_snapshot_when_a_state_comes_without_one():
     handle._read()
     assert handle.snapshot() is READY
     assert handle.timing.ticks == 15 and handle.timing.missed == 1
+
+
+def test_the_benchmarks_read_a_child_s_missed_ticks_and_its_threads_through_the_handle():
+    from server.live.trial import TrialSpec
+
+    handle = SessionProcess("bench-reads", stream=False)
+    handle.start()
+    try:
+        handle.load(TrialSpec(key="t1", task="pick_place", robot="panda", map="cartesian_ms", seed=1))
+        times = handle.missed_tick_times()  # a round trip to the child's LiveSession
+        assert isinstance(times, list) and all(isinstance(t, float) for t in times)
+        assert any(name.startswith("live-") for name in handle.thread_cpu_s())
+    finally:
+        handle.stop()
+    assert not handle.alive

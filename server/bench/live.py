@@ -33,7 +33,7 @@ import mujoco
 import numpy as np
 
 from server.live.geometry import scene_batches
-from server.live.measure import load_average, percentiles, process_cpu_s, thread_cpu_s
+from server.live.measure import load_average, miss_bursts, percentiles, process_cpu_s, thread_cpu_s
 from server.live.streaming import SceneStreamer, quiet_viser
 from server.sim.scene import Scene
 
@@ -406,6 +406,16 @@ def _session_threads(app) -> dict[str, dict[str, float]]:
     return out
 
 
+def _miss_bursts(app, start: float, end: float) -> dict[str, Any] | None:
+    """When the sessions' missed ticks of the window fell (:func:`miss_bursts`), for the sessions
+    that report them (None when none does)."""
+    times = {}
+    for key, session in app.state.live.sessions().items():
+        if hasattr(session, "missed_tick_times"):
+            times[key] = [t for t in session.missed_tick_times() if start <= t <= end]
+    return miss_bursts(times, start=start) if times else None
+
+
 def _role_cores(before: dict[str, float], after: dict[str, float], wall_s: float) -> dict[str, float]:
     return {role: round((after[role] - before.get(role, 0.0)) / wall_s, 4) for role in sorted(after)}
 
@@ -443,9 +453,10 @@ def concurrency(n_sessions: int, *, seconds: float = 20.0, warmup_s: float = 4.0
         threads_before, server_threads_before = _session_threads(served.app), _roles(thread_cpu_s())
         session_cpu_before = _session_cpu(served.app)
         client_cpu_before = process_cpu_s(clients.process.pid)
-        cpu_before, wall_before = time.process_time(), time.perf_counter()
+        cpu_before, wall_before, epoch_before = time.process_time(), time.perf_counter(), time.time()
         time.sleep(seconds)
         window_s = time.perf_counter() - wall_before
+        epoch_after = time.time()
         server_cpu_cores = (time.process_time() - cpu_before) / window_s
         session_cores = _cores(session_cpu_before, _session_cpu(served.app), window_s)
         client_cpu_after = process_cpu_s(clients.process.pid)
@@ -454,6 +465,7 @@ def concurrency(n_sessions: int, *, seconds: float = 20.0, warmup_s: float = 4.0
         session_threads = [_role_cores(threads_before[k], threads_after[k], window_s)
                            for k in threads_after if k in threads_before]
         after = _session_counters(served.app)
+        bursts = _miss_bursts(served.app, epoch_before, epoch_after)
         received = clients.result(timeout_s=60)
         per_session = []
         for key, (ticks1, missed1, wall1, stream1, frames1) in after.items():
@@ -493,6 +505,7 @@ def concurrency(n_sessions: int, *, seconds: float = 20.0, warmup_s: float = 4.0
             "worst_real_time_factor": min((s["real_time_factor"] for s in per_session), default=None),
             "worst_missed_fraction": max((s["missed_fraction"] or 0 for s in per_session), default=None),
             "mean_stream_ms_per_frame": round(float(np.mean([s["stream_ms_per_frame"] or 0 for s in per_session])), 3),
+            "missed_tick_bursts": bursts,
             "viewer_frames_received": received.get("frames_received"),
             "per_session": per_session,
         }

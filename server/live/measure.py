@@ -67,3 +67,33 @@ def thread_cpu_s() -> dict[str, float]:
             continue
         out[thread.name] = out.get(thread.name, 0.0) + seconds
     return out
+
+
+def miss_bursts(times_by_session: dict[str, list[float]], *, start: float, gap_s: float = 0.1) -> dict:
+    """How the missed ticks of concurrent sessions fall in time: alone, or in *bursts* that many
+    sessions share (a machine whose cores ran out for a moment).
+
+    Args:
+        times_by_session: Each session's wall-clock times [s] of its missed ticks.
+        start: The wall-clock time [s] the reported offsets count from (the measured window's start).
+        gap_s: Misses closer than this (of any session) belong to one burst, in [s].
+
+    Returns ``missed`` (all of them), ``in_shared_bursts`` (those in a burst that a quarter of the
+    sessions or more missed in, at least two) and ``bursts``: the five bursts with the most misses,
+    each with ``at_s`` (offset of its first miss), ``span_s``, ``sessions`` and ``missed``.
+    """
+    events = sorted((t, key) for key, times in times_by_session.items() for t in times)
+    groups: list[list[tuple[float, str]]] = []
+    for event in events:
+        if groups and event[0] - groups[-1][-1][0] < gap_s:
+            groups[-1].append(event)
+        else:
+            groups.append([event])
+    shared_at = max(2, -(-len(times_by_session) // 4))
+    bursts = [{"at_s": round(g[0][0] - start, 3), "span_s": round(g[-1][0] - g[0][0], 3),
+               "sessions": len({key for _, key in g}), "missed": len(g)} for g in groups]
+    return {
+        "missed": len(events),
+        "in_shared_bursts": sum(b["missed"] for b in bursts if b["sessions"] >= shared_at),
+        "bursts": sorted(bursts, key=lambda b: -b["missed"])[:5],
+    }

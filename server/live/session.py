@@ -133,6 +133,8 @@ class LiveSession:
         self.last_push_at: float | None = None
         self._latency = LatencyProbe()
         self.on_push: Callable[[LiveSession], None] | None = None
+        #: Wall-clock times [s] of the last ticks that missed their deadline (for the benchmarks).
+        self._missed_at_wall: collections.deque[float] = collections.deque(maxlen=2000)
 
     # ---------------------------------------------------------------------------------------------
     # Lifecycle.
@@ -441,6 +443,11 @@ class LiveSession:
         benchmarks."""
         return thread_cpu_s()
 
+    def missed_tick_times(self) -> list[float]:
+        """Wall-clock times [s since the epoch] at which the last 2000 ticks that missed their
+        deadline finished; for the benchmarks (comparable across this machine's processes)."""
+        return list(self._missed_at_wall)
+
     def arm_q(self) -> np.ndarray | None:
         """The arm's measured joint positions in [rad], or None with nothing loaded."""
         with self._lock:
@@ -509,6 +516,7 @@ class LiveSession:
             pace = schedule.finish(finished)  # sleeps until the next tick is due
             if pace.missed:
                 timing.missed += 1
+                self._missed_at_wall.append(time.time())
                 timing.skipped += pace.skipped
                 if prepared.loop.status.trial_active and len(prepared.missed_at) < 500:
                     prepared.missed_at.append(round(prepared.loop.status.trial_time_s, 2))

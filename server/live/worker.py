@@ -365,6 +365,10 @@ class SessionProcess(RemoteHandle):
         """CPU time [s] of each thread of the child process, by name (one round trip)."""
         return self._call("thread_cpu_s")
 
+    def missed_tick_times(self) -> list[float]:
+        """The child's :meth:`LiveSession.missed_tick_times` (one round trip)."""
+        return self._call("missed_tick_times")
+
     async def serve_viewer(self, websocket) -> None:
         """Relay an authorised browser websocket to the child's viser server (on this machine's loopback)."""
         from server.live.proxy import relay_viewer
