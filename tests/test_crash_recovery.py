@@ -155,3 +155,4 @@ def test_kill_minus_nine_mid_trial_then_restart(tmp_path):
     with open(out / "interrupted_trials.csv", newline="") as handle:
         (row,) = list(csv.DictReader(handle))
     assert row["attempt"] == "1" and float(row["duration_ticks_s"]) == t[-1]
+    assert row["interruption"] == "server_stop"

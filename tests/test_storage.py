@@ -377,7 +377,7 @@ def test_interrupted_trial_is_kept_flagged_and_repeated(db, demo_study):
     # The browser reconnects: a new session flags the running trial and the step comes up again.
     runs.open_visit(db, participant)
     db.refresh(crashed)
-    assert crashed.status == "interrupted"
+    assert (crashed.status, crashed.end_reason, crashed.duration_s) == ("interrupted", "reconnected", 0.0)
     state = runs.progress(db, participant)
     assert state.next_step.key == "practice.1" and state.running_trial is None
     with pytest.raises(ConflictError, match="events go to running trials"):

@@ -200,6 +200,9 @@ def test_a_closed_tab_interrupts_the_trial_which_is_kept_and_repeated(web):
     assert attempts() == [(1, "interrupted"), (2, "completed")]
     with app.state.session_factory() as db:
         assert runs.progress(db, participant).done == ["consent", "instructions", "practice.1"]
+        first = db.scalar(select(Trial).where(Trial.participant_id == participant.id, Trial.attempt == 1))
+        # Why and when it stopped are kept: the closed page, at the trial time it had reached.
+        assert first.end_reason == "disconnect" and 0 < first.duration_s < 10
 
 
 def test_malformed_input_is_answered_with_the_reason_and_floods_are_dropped(web):

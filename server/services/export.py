@@ -89,7 +89,7 @@ SURVEY_COLUMNS = ("study", "participant", "cohort", "task", "condition", "instru
 # Last column of trials.csv and surveys.csv: true for the data of simulated (pilot) participants.
 SIMULATED_COLUMN = "simulated"
 EVENT_COLUMNS = (*KEY_COLUMNS, "t", "kind", "detail")
-INTERRUPTED_COLUMNS = (*KEY_COLUMNS, "attempt", "duration_ticks_s")
+INTERRUPTED_COLUMNS = (*KEY_COLUMNS, "attempt", "interruption", "duration_ticks_s")
 CONDITION_COLUMNS = ("cohort", "block", "task", "label", "condition", "map", "checkpoint", "n_modes")
 #: Tick columns stored as integers; every other tick column is float64.
 INTEGER_TICK_COLUMNS = ("mode", "button_mode", "button_reset", "button_start")
@@ -383,7 +383,7 @@ def _interrupted_rows(db: Session, study: Study, participants: list[Participant]
         ):
             last = db.scalar(select(TickBatch.t_end).where(TickBatch.trial_id == trial.id).order_by(TickBatch.t_end.desc()).limit(1))
             row = _TrialKey(participant, blocks[trial.block_id], trial).values(study)
-            row.update(attempt=trial.attempt, duration_ticks_s=last)
+            row.update(attempt=trial.attempt, interruption=trial.end_reason, duration_ticks_s=last)
             yield row
 
 
@@ -498,7 +498,12 @@ events.csv - one row per trial event
   subtask name).
 
 interrupted_trials.csv - trial attempts cut off by a crash or closed tab; each was repeated
-  the trial's key columns, attempt (1-based), duration_ticks_s (last tick time logged, if any).
+  the trial's key columns, attempt (1-based), interruption (why: disconnect - the page closed;
+  input_lost - no input for a few seconds; experimenter - another trial was loaded over it;
+  server_stop - the server stopped; session_lost / node_lost - the live session's process or
+  cluster node died; start_failed - the session could not start it; reconnected - the page
+  came back before the attempt's end was stored; empty for attempts stored
+  before this column), duration_ticks_s (last tick time logged, if any).
 
 conditions.csv - the blinding key: cohort, block, task, label (what participants saw), condition,
   map, checkpoint and n_modes.

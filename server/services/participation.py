@@ -206,7 +206,8 @@ def store_result(session_factory: Callable[[], Session], trial_id: int, result: 
             runs.append_ticks(db, trial, seq, batch)
         if result.interrupted:
             runs.record_events(db, trial, events)
-            runs.interrupt_trial(db, trial, timing=result.timing)
+            runs.interrupt_trial(db, trial, reason=result.interruption, duration_s=result.duration_s,
+                                 timing=result.timing)
             return
         runs.end_trial(
             db,

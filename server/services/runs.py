@@ -232,8 +232,7 @@ def open_visit(db: Session, participant: Participant, *, carried_on: int | None 
             old.end_reason = "superseded"
         for trial in db.scalars(select(Trial).where(Trial.participant_id == participant.id, Trial.status == "running")):
             if trial.id != carried_on:
-                trial.status = "interrupted"
-                trial.ended_at = now
+                _flag_interrupted(db, trial, "reconnected", now)
         visit = Visit(participant_id=participant.id)
         db.add(visit)
         participant.last_seen_at = now
@@ -418,25 +417,40 @@ def end_trial(
     return trial
 
 
-def interrupt_trial(db: Session, trial: Trial, *, timing: Mapping[str, Any] | None = None) -> Trial:
-    """Flag a running trial as interrupted (for example when the live session crashed)."""
+def interrupt_trial(
+    db: Session,
+    trial: Trial,
+    *,
+    reason: str | None = None,
+    duration_s: float | None = None,
+    timing: Mapping[str, Any] | None = None,
+) -> Trial:
+    """Flag a running trial as interrupted, with why (its ``end_reason``: ``disconnect``,
+    ``input_lost``, ``experimenter``, ``server_stop``, ``start_failed``, ...) and its trial time
+    when it stopped (without ``duration_s``: the trial time of its last stored tick)."""
+    if reason is not None and not (isinstance(reason, str) and 1 <= len(reason) <= 16):
+        raise ConflictError(f"an interruption's reason must be 1-16 characters, got {reason!r}")
+    if duration_s is not None and not (math.isfinite(duration_s) and duration_s >= 0):
+        raise ConflictError(f"duration_s must be finite and non-negative, got {duration_s!r}")
     with committing(db):
         trial = _lock_trial(db, trial.id)
         if trial.status == "running":
-            trial.status = "interrupted"
-            trial.ended_at = utcnow()
+            _flag_interrupted(db, trial, reason, utcnow(), duration_s=duration_s)
             if timing:
                 trial.timing = dict(timing)
     return trial
 
 
-def _flag_interrupted(db: Session, trial: Trial, reason: str, now) -> None:  # noqa: ANN001 (a datetime)
-    """Flag a running attempt whose session is gone as interrupted, with the trial time of its last
-    stored tick as its duration."""
-    last_tick = db.scalar(select(func.max(TickBatch.t_end)).where(TickBatch.trial_id == trial.id))
+def _flag_interrupted(db: Session, trial: Trial, reason: str | None, now,  # noqa: ANN001 (a datetime)
+                      duration_s: float | None = None) -> None:
+    """Flag a running attempt as interrupted, with ``duration_s`` as its duration or, without it
+    (its session is gone), the trial time of its last stored tick."""
+    if duration_s is None:
+        last_tick = db.scalar(select(func.max(TickBatch.t_end)).where(TickBatch.trial_id == trial.id))
+        duration_s = float(last_tick or 0.0)
     trial.status = "interrupted"
     trial.end_reason = reason
-    trial.duration_s = float(last_tick or 0.0)
+    trial.duration_s = float(duration_s)
     trial.ended_at = now
 
 

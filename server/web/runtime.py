@@ -234,7 +234,7 @@ class WebRuntime:
 
     def _interrupt_stored(self, trial_id: int) -> None:
         with self.session_factory() as db:
-            runs.interrupt_trial(db, runs.trial_by_id(db, trial_id))
+            runs.interrupt_trial(db, runs.trial_by_id(db, trial_id), reason="start_failed")
 
     def _store_callback(self, participant_id: int) -> Callable[[TrialResult], None]:
         def store(result: TrialResult) -> None:
