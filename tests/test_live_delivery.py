@@ -2,16 +2,12 @@
 
 from __future__ import annotations
 
-import os
 import random
-import sys
 import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
 
-import pytest
-
-from server.live.delivery import DELIVERY_NICENESS, SerialLane, delivery_pool
+from server.live.delivery import SerialLane
 
 
 def test_a_lane_runs_its_calls_in_order_on_a_pool_of_many_threads():
@@ -42,13 +38,3 @@ def test_a_failing_call_does_not_stop_the_lane_and_is_logged(caplog):
     assert done == ["next"]
     assert any(r.exc_info and "storage failed" in str(r.exc_info[1]) for r in caplog.records)
 
-
-@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="per-thread priorities are Linux's")
-def test_deliveries_run_at_a_lower_priority_than_the_threads_that_tick():
-    own = os.getpriority(os.PRIO_PROCESS, threading.get_native_id())
-    with delivery_pool() as pool:
-        theirs = pool.submit(lambda: (threading.current_thread().name,
-                                      os.getpriority(os.PRIO_PROCESS, threading.get_native_id()))).result()
-    assert theirs[0].startswith("live-results")
-    assert theirs[1] == min(19, own + DELIVERY_NICENESS)
-    assert os.getpriority(os.PRIO_PROCESS, threading.get_native_id()) == own  # this thread unchanged

@@ -4,47 +4,27 @@ A session hands on tick chunks during a trial and its result at the end. On a sh
 them could run at once and the result could be stored before the last chunk, or a chunk after an
 interrupted attempt was closed. :class:`SerialLane` keeps them in order without a thread per session.
 
-:func:`delivery_pool` is the executor they run on: its threads run at a lower priority than the
-simulation threads (on Linux), so that storing a second of ticks (encoding it, the database's
-commit) waits for the ticks that are due rather than the other way round. A delivery may wait a
-few milliseconds; a tick that waits misses its deadline.
+:func:`delivery_pool` is the executor they run on. Its threads keep the process's priority: they
+share the interpreter's lock with the threads that tick (in a session's process) or relay input
+(in the web server), and a delivery thread made nicer would, when the machine is busy, be
+descheduled while it holds the lock and stall them (measured no better with 16 sessions).
 """
 
 from __future__ import annotations
 
 import collections
 import logging
-import os
-import sys
 import threading
 from collections.abc import Callable
 from concurrent.futures import Executor, ThreadPoolExecutor
 
 log = logging.getLogger(__name__)
 
-#: How much nicer than the process a delivery thread runs (Linux ``nice`` steps: 10 gives it about
-#: a tenth of a normal thread's share of a busy core, and all of an idle one).
-DELIVERY_NICENESS = 10
-
-
-def lower_thread_priority(niceness: int = DELIVERY_NICENESS) -> bool:
-    """Make the calling thread ``niceness`` steps nicer than it is (Linux only: there a thread id
-    names one thread; elsewhere the call would renice the whole process). True if it did."""
-    if not sys.platform.startswith("linux"):
-        return False
-    tid = threading.get_native_id()
-    try:
-        os.setpriority(os.PRIO_PROCESS, tid, min(19, os.getpriority(os.PRIO_PROCESS, tid) + niceness))
-    except OSError:  # pragma: no cover - a sandbox that forbids it: run at the normal priority
-        return False
-    return True
-
 
 def delivery_pool(max_workers: int = 1) -> ThreadPoolExecutor:
-    """The executor that sessions' deliveries run on: threads named ``live-results``, each at a
-    lower priority (:func:`lower_thread_priority`)."""
-    return ThreadPoolExecutor(max_workers=max_workers, thread_name_prefix="live-results",
-                              initializer=lower_thread_priority)
+    """The executor that sessions' deliveries run on (threads named ``live-results``, which the
+    benchmarks report as the results threads)."""
+    return ThreadPoolExecutor(max_workers=max_workers, thread_name_prefix="live-results")
 
 
 class SerialLane:

@@ -488,8 +488,8 @@ async def _send_status(websocket: WebSocket, runtime: WebRuntime, binding: Parti
     # Snapshots are immutable and replaced when they change, so the same snapshot object with the
     # same input state makes the same status: it is neither rebuilt nor sent again.
     last_source: tuple[SessionSnapshot, bool] | None = None
+    key = participant_session_key(binding.participant_id)
     while True:
-        key = participant_session_key(binding.participant_id)
         if not binding.session.alive and runtime.manager.get(key) is binding.session:
             # Died, not released (a released session has left the manager: the participant is done).
             # The page offers to try again: its reload starts the step again on a session that runs.
