@@ -506,6 +506,7 @@ def concurrency(n_sessions: int, *, seconds: float = 20.0, warmup_s: float = 4.0
             "worst_missed_fraction": max((s["missed_fraction"] or 0 for s in per_session), default=None),
             "mean_stream_ms_per_frame": round(float(np.mean([s["stream_ms_per_frame"] or 0 for s in per_session])), 3),
             "missed_tick_bursts": bursts,
+            "window_started_at": round(epoch_before, 3),  # wall clock [s]: where the bursts' at_s count from
             "viewer_frames_received": received.get("frames_received"),
             "per_session": per_session,
         }
