@@ -6,6 +6,7 @@ worker threads); a trial result that meets a locked database is stored once the 
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import sqlite3
 import threading
 import time
@@ -128,51 +129,50 @@ def _hold_write_lock(path: Path, seconds: float) -> threading.Event:
     return held
 
 
-def test_a_trial_result_that_meets_a_locked_database_is_stored_when_the_lock_frees(tmp_path):
-    # Writers give up on the lock after 0.2 s: one try at storing the result fails while the lock is held.
-    settings = make_settings(tmp_path, sqlite_busy_timeout_ms=200)
-    app = build_app(settings)
-    origin = {"origin": "http://testserver"}
+@contextlib.contextmanager
+def _trial_ready(tmp_path: Path):
+    """A one-participant study on SQLite whose writers give up on the lock after 0.2 s, and that
+    participant's input socket once the trial page is ready: yields ``(app, websocket)``."""
+    app = build_app(make_settings(tmp_path, sqlite_busy_timeout_ms=200))
     with TestClient(app) as client:
         (person,) = create_study(app, PROTOCOL, 1, "http://testserver")
         pass_intro(client, person.token)
-        with client.websocket_connect(f"/p/{person.token}/input", headers=origin) as ws:
+        with client.websocket_connect(f"/p/{person.token}/input", headers={"origin": "http://testserver"}) as ws:
             status_until(ws, lambda s: s["state"] == "ready")
-            ws.send_text(encode_input(1, (0, 0), start=True))
-            ws.send_text(encode_input(2, (0, 0)))
-            status_until(ws, lambda s: s["state"] == "running")
-            for seq in range(3, 20):
-                ws.send_text(encode_input(seq, (0.0, 1.0)))
-                time.sleep(0.02)
-            _hold_write_lock(tmp_path / "study.db", seconds=1.5)
-            ws.send_text(encode_input(20, (0, 0), start=True))
-            end = status_until(ws, lambda s: (s.get("last_end") or {}).get("saved") or (s.get("last_end") or {}).get("error"))
+            yield app, ws
+
+
+def _attempts(app) -> list[tuple[int, str]]:
+    with app.state.session_factory() as db:
+        participant = db.scalars(select(Participant)).one()
+        return db.execute(select(Trial.attempt, Trial.status).where(Trial.participant_id == participant.id)).all()
+
+
+def test_a_trial_result_that_meets_a_locked_database_is_stored_when_the_lock_frees(tmp_path):
+    # One try at storing the result fails while the lock is held.
+    with _trial_ready(tmp_path) as (app, ws):
+        ws.send_text(encode_input(1, (0, 0), start=True))
+        ws.send_text(encode_input(2, (0, 0)))
+        status_until(ws, lambda s: s["state"] == "running")
+        for seq in range(3, 20):
+            ws.send_text(encode_input(seq, (0.0, 1.0)))
+            time.sleep(0.02)
+        _hold_write_lock(tmp_path / "study.db", seconds=1.5)
+        ws.send_text(encode_input(20, (0, 0), start=True))
+        end = status_until(ws, lambda s: (s.get("last_end") or {}).get("saved") or (s.get("last_end") or {}).get("error"))
         assert end["last_end"]["saved"] and not end["last_end"]["error"], end
-        with app.state.session_factory() as db:
-            participant = db.scalars(select(Participant)).one()
-            trial = db.scalars(select(Trial).where(Trial.participant_id == participant.id)).one()
-            assert trial.status == "completed"
+        assert _attempts(app) == [(1, "completed")]
 
 
 def test_a_start_press_that_meets_a_locked_database_begins_the_trial_when_the_lock_frees(tmp_path):
     """With many sessions storing ticks on SQLite, recording a new attempt can wait past the lock
     timeout: the start is tried again, under the same idempotency key (one attempt, not two)."""
-    settings = make_settings(tmp_path, sqlite_busy_timeout_ms=200)
-    app = build_app(settings)
-    origin = {"origin": "http://testserver"}
-    with TestClient(app) as client:
-        (person,) = create_study(app, PROTOCOL, 1, "http://testserver")
-        pass_intro(client, person.token)
-        with client.websocket_connect(f"/p/{person.token}/input", headers=origin) as ws:
-            status_until(ws, lambda s: s["state"] == "ready")
-            _hold_write_lock(tmp_path / "study.db", seconds=1.2)
-            ws.send_text(encode_input(1, (0, 0), start=True))
-            ws.send_text(encode_input(2, (0, 0)))
-            status_until(ws, lambda s: s["state"] == "running", timeout_s=30)
-        with app.state.session_factory() as db:
-            participant = db.scalars(select(Participant)).one()
-            attempts = db.scalars(select(Trial.attempt).where(Trial.participant_id == participant.id)).all()
-        assert attempts == [1]
+    with _trial_ready(tmp_path) as (app, ws):
+        _hold_write_lock(tmp_path / "study.db", seconds=1.2)
+        ws.send_text(encode_input(1, (0, 0), start=True))
+        ws.send_text(encode_input(2, (0, 0)))
+        status_until(ws, lambda s: s["state"] == "running", timeout_s=30)
+        assert _attempts(app) == [(1, "running")]
 
 
 def test_storing_gives_up_after_its_tries_and_says_so(tmp_path):
