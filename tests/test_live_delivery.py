@@ -37,4 +37,3 @@ def test_a_failing_call_does_not_stop_the_lane_and_is_logged(caplog):
         lane.submit(lambda: done.append("next"))
     assert done == ["next"]
     assert any(r.exc_info and "storage failed" in str(r.exc_info[1]) for r in caplog.records)
-
