@@ -710,7 +710,6 @@ class RaySession(RemoteHandle):
         self._spec = spec
         self._scene_info = self._call("describe")["scene_info"]
 
-
     def connect(self) -> None:
         actor = self._running_actor()
         self._connections += 1
@@ -747,12 +746,6 @@ class RaySession(RemoteHandle):
     def connected(self) -> bool:
         """Whether a participant's input is connected to the session, on any web server."""
         return self._connections > 0 or self._remote_connections > 0
-
-
-    @property
-    def latencies(self) -> collections.deque:
-        return collections.deque(self.counters().get("latencies_s", ()), maxlen=1000)
-
 
     # ---- the viewer ------------------------------------------------------------------------------
 

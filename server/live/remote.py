@@ -11,6 +11,7 @@ the transport (``_call``, ``_send_input``) and the lifecycle, presence and viewe
 
 from __future__ import annotations
 
+import collections
 import time
 from typing import Any
 
@@ -156,6 +157,12 @@ class RemoteHandle:
 
     def real_time_factor(self) -> float:
         return float(self._counters.get("real_time_factor", float("nan")))
+
+    @property
+    def latencies(self) -> collections.deque:
+        """The session's input-to-pose latencies in [s] (one round trip: the state the session
+        publishes leaves them out)."""
+        return collections.deque(self.counters().get("latencies_s", ()), maxlen=1000)
 
 
 __all__ = ["RemoteHandle", "RemoteInput"]

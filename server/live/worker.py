@@ -27,7 +27,6 @@ modules (MuJoCo, viser, the maps) preloaded, so a new session starts in a fracti
 
 from __future__ import annotations
 
-import collections
 import functools
 import itertools
 import math
@@ -374,7 +373,3 @@ class SessionProcess(RemoteHandle):
         from server.live.proxy import relay_viewer
 
         await relay_viewer(websocket, self.viewer_port)
-
-    @property
-    def latencies(self) -> collections.deque:
-        return collections.deque(self._counters.get("latencies_s", ()), maxlen=1000)

@@ -432,8 +432,15 @@ def interrupt_trial(
         raise ConflictError(f"an interruption's reason must be 1-16 characters, got {reason!r}")
     if duration_s is not None and not (math.isfinite(duration_s) and duration_s >= 0):
         raise ConflictError(f"duration_s must be finite and non-negative, got {duration_s!r}")
+    return _interrupt_running(db, trial.id, reason, duration_s=duration_s, timing=timing)
+
+
+def _interrupt_running(db: Session, trial_id: int, reason: str | None, *, duration_s: float | None = None,
+                       timing: Mapping[str, Any] | None = None) -> Trial:
+    """Flag trial ``trial_id`` as interrupted if it still runs (see :func:`_flag_interrupted`), in
+    its own transaction; a no-op for an attempt that has ended."""
     with committing(db):
-        trial = _lock_trial(db, trial.id)
+        trial = _lock_trial(db, trial_id)
         if trial.status == "running":
             _flag_interrupted(db, trial, reason, utcnow(), duration_s=duration_s)
             if timing:
@@ -511,14 +518,11 @@ def interrupt_orphaned(db: Session, still_running: Callable[[int], bool], *, rea
 
 
 def interrupt_lost(db: Session, trial_id: int, *, reason: str = "node_lost") -> Trial:
-    """Flag a running attempt whose live session was lost (its node died) as interrupted, with the
-    trial time of its last stored tick as its duration; what was stored stays. A no-op for an
-    attempt that has ended."""
-    with committing(db):
-        trial = _lock_trial(db, trial_id)
-        if trial.status == "running":
-            _flag_interrupted(db, trial, reason, utcnow())
-    return trial
+    """Flag a running attempt that its live session cannot go on with (its node died, its process
+    crashed, it could not start the trial) as interrupted for ``reason``, with the trial time of
+    its last stored tick as its duration; what was stored stays. A no-op for an attempt that has
+    ended."""
+    return _interrupt_running(db, trial_id, reason)
 
 
 def running_trial(db: Session, participant_id: int) -> Trial | None:

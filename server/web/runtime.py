@@ -185,7 +185,7 @@ class WebRuntime:
                 session.start_trial()
             except Exception:
                 binding.trial_id = None
-                await run_in_threadpool(self._interrupt_stored, trial_id)
+                await run_in_threadpool(self._interrupt, trial_id, "start_failed")
                 raise
 
     def _running_trial_id(self, participant_id: int) -> int | None:
@@ -208,7 +208,7 @@ class WebRuntime:
         if trial_id is None:
             return
         reason = getattr(binding.session, "lost_reason", "session_lost")
-        participation.until_saved(lambda: self._interrupt_lost(trial_id, reason))
+        participation.until_saved(lambda: self._interrupt(trial_id, reason))
         log.warning("participant %s: live session lost mid-trial (%s); attempt %s interrupted",
                     binding.participant_id, reason, trial_id)
 
@@ -228,13 +228,11 @@ class WebRuntime:
             log.warning("attempts whose live session runs nowhere any more, now interrupted: %s", flagged)
         return flagged
 
-    def _interrupt_lost(self, trial_id: int, reason: str) -> None:
+    def _interrupt(self, trial_id: int, reason: str) -> None:
+        """Flag the running attempt ``trial_id`` interrupted for ``reason`` (its last stored tick
+        as its duration)."""
         with self.session_factory() as db:
             runs.interrupt_lost(db, trial_id, reason=reason)
-
-    def _interrupt_stored(self, trial_id: int) -> None:
-        with self.session_factory() as db:
-            runs.interrupt_trial(db, runs.trial_by_id(db, trial_id), reason="start_failed")
 
     def _store_callback(self, participant_id: int) -> Callable[[TrialResult], None]:
         def store(result: TrialResult) -> None:
