@@ -1,11 +1,15 @@
-"""The pipe between a session's child process and its handle: what goes over it, and when."""
+"""The pipe between a session process and its handles: what goes over it, and when; and the
+processes that host several sessions."""
 
 from __future__ import annotations
 
 import math
+import time
+
+import pytest
 
 from server.live.snapshot import IDLE, SessionSnapshot
-from server.live.worker import SessionProcess, _Outbox
+from server.live.worker import HostPool, SessionHost, SessionProcess, _Outbox, _Pipe
 
 
 class Pipe:
@@ -33,52 +37,57 @@ def counters(ticks: int = 0, **changes) -> dict:
 
 def test_a_state_that_did_not_change_is_not_sent_again():
     pipe = Pipe()
-    outbox = _Outbox(pipe)
+    outbox = _Outbox(_Pipe(pipe), "s1")
     assert outbox.publish(READY, counters())
     assert not outbox.publish(READY, counters())  # an idle session: nothing new, nothing sent
     assert not outbox.publish(SessionSnapshot(**vars(READY)), counters())  # equal counts as unchanged
-    assert pipe.sent == [("state", READY, counters())]
+    assert pipe.sent == [("state", "s1", READY, counters())]
 
 
 def test_an_unchanged_snapshot_is_not_sent_again_with_new_counters():
     pipe = Pipe()
-    outbox = _Outbox(pipe)
+    outbox = _Outbox(_Pipe(pipe), "s1")
     outbox.publish(READY, counters(ticks=5))
     outbox.publish(READY, counters(ticks=15))
     running = SessionSnapshot(state="running", key="t1", connected=True, time_left_s=29.9)
     outbox.publish(running, counters(ticks=25))
     assert pipe.sent == [
-        ("state", READY, counters(ticks=5)),
-        ("state", None, counters(ticks=15)),
-        ("state", running, counters(ticks=25)),
+        ("state", "s1", READY, counters(ticks=5)),
+        ("state", "s1", None, counters(ticks=15)),
+        ("state", "s1", running, counters(ticks=25)),
     ]
 
 
 def test_a_snapshot_that_went_out_with_a_reply_is_not_sent_again():
     pipe = Pipe()
-    outbox = _Outbox(pipe)
+    outbox = _Outbox(_Pipe(pipe), "s1")
     outbox.publish(IDLE, counters())
     outbox.reply(7, True, None, READY)
     outbox.publish(READY, counters(ticks=3))
     outbox.publish(IDLE, counters(ticks=3))  # back to what the last publish had: it must still go out
     assert pipe.sent == [
-        ("state", IDLE, counters()),
-        ("reply", 7, True, None, READY),
-        ("state", None, counters(ticks=3)),
-        ("state", IDLE, counters(ticks=3)),
+        ("state", "s1", IDLE, counters()),
+        ("reply", "s1", 7, True, None, READY),
+        ("state", "s1", None, counters(ticks=3)),
+        ("state", "s1", IDLE, counters(ticks=3)),
     ]
 
 
 def test_the_handle_keeps_its_snapshot_when_a_state_comes_without_one():
-    handle = SessionProcess("pipe", stream=False)
-    handle._conn = Pipe([
-        ("state", READY, counters(ticks=5)),
-        ("state", None, counters(ticks=15, missed=1)),
+    host = SessionHost()
+    handle, other = SessionProcess("pipe", stream=False), SessionProcess("other", stream=False)
+    host._handles = {"pipe": handle, "other": other}
+    host._conn = Pipe([
+        ("state", "pipe", READY, counters(ticks=5)),
+        ("state", "other", IDLE, counters(ticks=99)),
+        ("state", "pipe", None, counters(ticks=15, missed=1)),
         ("stopped",),
     ])
-    handle._read()
+    host._read()
     assert handle.snapshot() is READY
     assert handle.timing.ticks == 15 and handle.timing.missed == 1
+    assert other.timing.ticks == 99  # each message reaches its own session's handle
+    assert handle._closed.is_set() and other._closed.is_set()  # the process stopped: so did they
 
 
 def test_the_benchmarks_read_a_child_s_missed_ticks_and_its_threads_through_the_handle():
@@ -94,3 +103,64 @@ def test_the_benchmarks_read_a_child_s_missed_ticks_and_its_threads_through_the_
     finally:
         handle.stop()
     assert not handle.alive
+
+
+def test_sessions_of_one_pool_share_a_process_and_each_keeps_its_own_state():
+    from server.live.trial import TrialSpec
+
+    pool = HostPool(2, spread=1)
+    spec = TrialSpec(key="t1", task="pick_place", robot="panda", map="cartesian_ms", seed=1)
+    a, b = SessionProcess("shared-a", stream=False, hosts=pool), SessionProcess("shared-b", stream=False, hosts=pool)
+    c = SessionProcess("shared-c", stream=False, hosts=pool)
+    try:
+        for handle in (a, b, c):
+            handle.start()
+        assert a.pid == b.pid != c.pid  # two a process, the third in a new one
+        a.load(spec)
+        a.connect()
+        a.start_trial()
+        b.load(spec)
+        deadline = time.monotonic() + 10
+        while a.counters()["ticks"] < 20:
+            assert time.monotonic() < deadline, "the shared session does not tick"
+            time.sleep(0.05)
+        assert b.counters()["ticks"] == 0  # loaded but nobody connected: not ticked
+        assert a.counters()["ticks"] >= 20 and a.arm_q() is not None
+        pid = a.pid
+        a.stop()
+        assert not a.alive and b.alive and b.pid == pid  # the process goes on for the other
+        assert b.arm_q() is not None
+        b.stop()
+        assert pid not in {h.pid for h in pool.hosts()}  # emptied, so stopped
+        assert not _running(pid)
+    finally:
+        for handle in (a, b, c):
+            handle.stop()
+        pool.stop()
+    assert pool.hosts() == []
+
+
+def _running(pid: int) -> bool:
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().split()[2] not in ("Z", "X")
+    except OSError:
+        return False
+
+
+def test_a_pool_spreads_sessions_over_the_cores_before_it_fills_a_process(monkeypatch):
+    monkeypatch.setattr(SessionHost, "start", lambda self: None)  # placement only: no processes
+    pool = HostPool(3, spread=2)
+    hosts = [pool.acquire() for _ in range(7)]
+    first, second = hosts[0], hosts[1]
+    assert first is not second
+    assert hosts[:6].count(first) == 3 and hosts[:6].count(second) == 3  # then both are full
+    assert hosts[6] not in (first, second)
+    pool.release(hosts[6])
+    assert hosts[6] not in pool.hosts()  # emptied: gone
+    assert [h.placed for h in pool.hosts()] == [3, 3]
+
+
+def test_a_pool_refuses_no_room():
+    with pytest.raises(ValueError, match="at least 1"):
+        HostPool(0)

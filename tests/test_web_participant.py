@@ -298,3 +298,48 @@ def test_the_participant_routes_are_not_in_the_openapi_schema(web):
     client, _app, _people = web
     paths = client.get("/openapi.json").json()["paths"]
     assert not any(path.startswith(("/p/", "/dashboard", "/static/web")) for path in paths)
+
+
+def test_two_participants_whose_sessions_share_a_process_keep_their_own_trials(tmp_path):
+    settings = make_settings(tmp_path, live_sessions_per_process=2)
+    app = build_app(settings)
+    with TestClient(app) as client:
+        people = create_study(app, PROTOCOL, 2, "http://testserver")
+        app.state.live.hosts.spread = 1  # fill one process before starting another (this machine's cores)
+        for person in people:
+            pass_intro(client, person.token)
+        first, second = people
+        with client.websocket_connect(f"/p/{first.token}/input", headers=ORIGIN) as ws_a, \
+                client.websocket_connect(f"/p/{second.token}/input", headers=ORIGIN) as ws_b:
+            for ws in (ws_a, ws_b):
+                status_until(ws, lambda s: s["state"] == "ready", timeout_s=60)
+            ids = [participant_row(app, p.token).id for p in people]
+            sessions = [app.state.web.binding(i).session for i in ids]
+            assert sessions[0] is not sessions[1] and sessions[0].pid == sessions[1].pid
+            for ws in (ws_a, ws_b):
+                ws.send_text(encode_input(1, (0, 0), start=True))
+                ws.send_text(encode_input(2, (0, 0)))
+                status_until(ws, lambda s: s["state"] == "running")
+            # Both run at once; the first ends after about 0.5 s, the second after about 1.6 s.
+            started, seq, first_open = time.monotonic(), 3, True
+            while time.monotonic() - started < 1.6:
+                if first_open and time.monotonic() - started > 0.5:
+                    ws_a.send_text(encode_input(seq, (0, 0), start=True))
+                    status_until(ws_a, lambda s: s.get("last_end", {}).get("saved"))
+                    first_open = False
+                if first_open:
+                    ws_a.send_text(encode_input(seq, (0.0, 1.0)))
+                ws_b.send_text(encode_input(seq, (0.0, -1.0)))
+                seq += 1
+                time.sleep(0.02)
+            ws_b.send_text(encode_input(seq, (0, 0), start=True))
+            status_until(ws_b, lambda s: s.get("last_end", {}).get("saved"))
+    with app.state.session_factory() as db:
+        durations = []
+        for participant_id in ids:
+            trial = db.scalars(select(Trial).where(Trial.participant_id == participant_id)).one()
+            assert (trial.step_key, trial.status, trial.end_reason) == ("practice.1", "completed", "participant")
+            ticks = sum(db.scalars(select(TickBatch.n_ticks).where(TickBatch.trial_id == trial.id)))
+            assert ticks == pytest.approx(trial.duration_s * 100, abs=2)  # its own ticks, every one
+            durations.append(trial.duration_s)
+        assert durations[1] - durations[0] > 0.6

@@ -34,6 +34,7 @@ import numpy as np
 
 from server.live.geometry import scene_batches
 from server.live.measure import load_average, miss_bursts, percentiles, process_cpu_s, thread_cpu_s
+from server.live.ticker import SHARED_NAME
 from server.live.streaming import SceneStreamer, quiet_viser
 from server.sim.scene import Scene
 
@@ -159,10 +160,11 @@ def free_port() -> int:
 
 
 def _serve(n_participants: int, *, task: str, max_sessions: int, same_origin_viewer: bool = False,
-           isolation: str = "process") -> Served:
+           isolation: str = "process", per_process: int = 1) -> Served:
     """A migrated temporary database, a study with ``n_participants`` past their consent, and the
     app on a free port (with ``same_origin_viewer``, the viewer is served from the pages' origin;
-    ``isolation`` is the live sessions', ``ray`` on the cluster this process joined)."""
+    ``isolation`` is the live sessions', ``ray`` on the cluster this process joined; ``per_process``
+    the sessions one process hosts)."""
     import uvicorn
 
     from server.api.app import create_app
@@ -180,6 +182,7 @@ def _serve(n_participants: int, *, task: str, max_sessions: int, same_origin_vie
     app = create_app(settings)
     app.state.max_live_sessions = max_sessions  # read when the app's lifespan starts
     app.state.live_isolation = isolation
+    app.state.live_sessions_per_process = per_process
     source = BENCH_PROTOCOL.format(task=task)
     protocol = parse_protocol(source)
     with app.state.session_factory() as db:
@@ -361,20 +364,29 @@ def _session_counters(app) -> dict[str, tuple[int, int, float, float, int]]:
     return out
 
 
-def _session_cpu(app) -> dict[str, float]:
-    """CPU seconds used so far by each session's own process (sessions in threads have none)."""
+def _session_pids(app) -> dict[str, int]:
+    """The process each session runs in, for the sessions in processes of this machine."""
     out = {}
     for key, session in app.state.live.sessions().items():
         pid = getattr(session, "pid", None)
-        cpu = None if pid is None else process_cpu_s(pid)
+        if pid is not None:
+            out[key] = pid
+    return out
+
+
+def _process_cpu(pids: dict[str, int]) -> dict[int, float]:
+    """CPU seconds used so far by each of the sessions' processes."""
+    out = {}
+    for pid in set(pids.values()):
+        cpu = process_cpu_s(pid)
         if cpu is not None:
-            out[key] = cpu
+            out[pid] = cpu
     return out
 
 
 def _thread_role(name: str, session_id: str = "") -> str:
     """What a thread does, from its name (the parts of a name that differ per session dropped)."""
-    if session_id and name == f"live-{session_id[:8]}":
+    if (session_id and name == f"live-{session_id[:8]}") or name == SHARED_NAME:
         return "simulation"
     if name.startswith("live-pipe-"):
         return "session pipes"
@@ -397,12 +409,14 @@ def _roles(threads: dict[str, float], session_id: str = "") -> dict[str, float]:
     return out
 
 
-def _session_threads(app) -> dict[str, dict[str, float]]:
-    """Each session's process's CPU time [s] by thread role (for sessions that report it)."""
+def _session_threads(app) -> dict[int | str, dict[str, float]]:
+    """Each session process's CPU time [s] by thread role (for sessions that report it), keyed by
+    process id (by session for sessions without one)."""
     out = {}
     for key, session in app.state.live.sessions().items():
-        if hasattr(session, "thread_cpu_s"):
-            out[key] = _roles(session.thread_cpu_s(), session.session_id)
+        process = getattr(session, "pid", None) or key
+        if hasattr(session, "thread_cpu_s") and process not in out:
+            out[process] = _roles(session.thread_cpu_s(), session.session_id)
     return out
 
 
@@ -433,13 +447,16 @@ def _spread(values: list[float]) -> dict[str, float] | None:
 
 
 def concurrency(n_sessions: int, *, seconds: float = 20.0, warmup_s: float = 4.0, task: str = "pick_place",
-                isolation: str = "process") -> dict[str, Any]:
+                isolation: str = "process", per_process: int = 1) -> dict[str, Any]:
     """Run ``n_sessions`` participants at once through the whole stack; per-session timing.
 
     A session *holds 100 Hz* when its real-time factor is within 1.00 ± 0.01 and fewer than 0.1%
-    of its ticks missed their deadline, over the measured window.
+    of its ticks missed their deadline, over the measured window. With ``per_process`` above 1
+    the sessions share processes (:class:`~server.live.worker.HostPool`); a session's CPU is then
+    its process's shared out by ticks.
     """
-    served = _serve(n_sessions, task=task, max_sessions=max(n_sessions, 1), isolation=isolation)
+    served = _serve(n_sessions, task=task, max_sessions=max(n_sessions, 1), isolation=isolation,
+                    per_process=per_process)
     try:
         clients = _run_clients(served, served.tokens, seconds=warmup_s + seconds + 1.5, mode="load")
         deadline = time.monotonic() + 120  # the viewers first, then the inputs: slow on a loaded machine
@@ -451,20 +468,30 @@ def concurrency(n_sessions: int, *, seconds: float = 20.0, warmup_s: float = 4.0
         before = _session_counters(served.app)
         load_before = load_average()
         threads_before, server_threads_before = _session_threads(served.app), _roles(thread_cpu_s())
-        session_cpu_before = _session_cpu(served.app)
+        pids = _session_pids(served.app)
+        process_cpu_before = _process_cpu(pids)
         client_cpu_before = process_cpu_s(clients.process.pid)
         cpu_before, wall_before, epoch_before = time.process_time(), time.perf_counter(), time.time()
         time.sleep(seconds)
         window_s = time.perf_counter() - wall_before
         epoch_after = time.time()
         server_cpu_cores = (time.process_time() - cpu_before) / window_s
-        session_cores = _cores(session_cpu_before, _session_cpu(served.app), window_s)
+        process_cores = _cores(process_cpu_before, _process_cpu(pids), window_s)
         client_cpu_after = process_cpu_s(clients.process.pid)
         server_threads = _role_cores(server_threads_before, _roles(thread_cpu_s()), window_s)
         threads_after = _session_threads(served.app)
-        session_threads = [_role_cores(threads_before[k], threads_after[k], window_s)
-                           for k in threads_after if k in threads_before]
         after = _session_counters(served.app)
+        # A process's figures shared out over its sessions by the ticks each made in the window.
+        process_ticks: dict[int, int] = {}
+        for key, pid in pids.items():
+            if key in after:
+                process_ticks[pid] = process_ticks.get(pid, 0) + after[key][0] - before.get(key, (0,))[0]
+        in_process = {pid: sum(1 for p in pids.values() if p == pid) for pid in process_ticks}
+        session_cores = {key: process_cores[pid] * (after[key][0] - before.get(key, (0,))[0]) / process_ticks[pid]
+                         for key, pid in pids.items() if pid in process_cores and key in after and process_ticks[pid]}
+        session_threads = [{role: cores / in_process.get(k, 1) for role, cores in
+                            _role_cores(threads_before[k], threads_after[k], window_s).items()}
+                           for k in threads_after if k in threads_before]
         bursts = _miss_bursts(served.app, epoch_before, epoch_after)
         received = clients.result(timeout_s=60)
         per_session = []
@@ -492,6 +519,9 @@ def concurrency(n_sessions: int, *, seconds: float = 20.0, warmup_s: float = 4.0
             "load_average_before": load_before,
             "load_average_after": load_average(),
             "server_process_cpu_cores": round(server_cpu_cores, 3),
+            "sessions_per_process": per_process,
+            "processes": len(process_cores),
+            "process_cpu_cores": _spread(list(process_cores.values())),
             "session_process_cpu_cores": _spread(list(session_cores.values())),
             "session_process_cpu_ms_per_tick": _spread([s["cpu_ms_per_tick"] for s in per_session
                                                         if s["cpu_ms_per_tick"] is not None]),

@@ -44,6 +44,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--warmup", type=float, default=4.0, help="warm-up before measuring in s (default 4)")
     p.add_argument("--task", default="pick_place", help="registered task name (default pick_place)")
     p.add_argument("--per-session", action="store_true", help="include every session's figures")
+    p.add_argument("--per-process", type=int, nargs="+", default=None, metavar="K",
+                   help="sessions one simulation process hosts (TELEOP_LIVE_SESSIONS_PER_PROCESS; default the "
+                   "setting's); several values run each session count with each, in turn, for comparison")
     add_cluster_bench_options(p)
     p.add_argument("--probes", type=int, default=40,
                    help="with --ray: input -> pose probes per session count, under the others' load (default 40)")
@@ -125,14 +128,15 @@ def cmd_sessions(args: argparse.Namespace) -> int:
         print(json.dumps(result, indent=2, default=str), flush=True)
         return 0
     from server.bench.live import concurrency
+    from server.core.config import Settings
 
-    results = []
+    per_process = args.per_process or [Settings().live_sessions_per_process]
     for n in args.sessions:
-        result = concurrency(n, seconds=args.seconds, warmup_s=args.warmup, task=args.task)
-        if not args.per_session:
-            result.pop("per_session")
-        results.append(result)
-        print(json.dumps(result, indent=2), flush=True)
+        for k in per_process:
+            result = concurrency(n, seconds=args.seconds, warmup_s=args.warmup, task=args.task, per_process=k)
+            if not args.per_session:
+                result.pop("per_session")
+            print(json.dumps(result, indent=2), flush=True)
     return 0
 
 

@@ -1,6 +1,6 @@
 """Wall-clock pacing of a fixed-rate tick loop: the one scheduler of the project.
 
-A live session's simulation thread (:meth:`server.live.session.LiveSession._run`) and the paced
+A live session's ticker (:meth:`server.live.ticker.SessionTicker._run`) and the paced
 phase of the control-loop benchmark (:mod:`server.bench.control`) both tick under it, so the
 benchmark measures the schedule a session keeps.
 

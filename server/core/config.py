@@ -54,6 +54,9 @@ class Settings(BaseSettings):
         sqlite_busy_timeout_ms: How long an SQLite writer waits for the lock, in [ms].
         max_live_sessions: Participants who can be on a trial page at once (one simulation process
             each; eight hold 100 Hz on a 2-core machine, see the README's Performance section).
+        live_sessions_per_process: How many live sessions one simulation process hosts, ticked
+            back to back on one thread (cheaper per tick than a process each; a process that dies
+            takes its sessions with it). 1: a process per session.
         max_request_bytes: Largest request body any route accepts, in [bytes]; larger ones get 413
             before they are read (a protocol upload is a few kB).
         secure_cookies: Whether login cookies carry the Secure flag (sent over https only); None
@@ -85,6 +88,7 @@ class Settings(BaseSettings):
     auth_token_ttl_s: float = Field(default=12 * 3600.0, gt=0, allow_inf_nan=False)
     sqlite_busy_timeout_ms: int = Field(default=10_000, ge=0)
     max_live_sessions: int = Field(default=8, ge=1, le=256)
+    live_sessions_per_process: int = Field(default=1, ge=1, le=64)
     max_request_bytes: int = Field(default=2 * 1024 * 1024, ge=1024)
     forwarded_allow_ips: str = ""
     secure_cookies: bool | None = None

@@ -21,7 +21,7 @@ from server.kernel.errors import ConfigError, TeleopStudyError
 from server.live.contract import SessionHandle
 from server.live.delivery import delivery_pool
 from server.live.session import LiveSession
-from server.live.worker import SessionProcess
+from server.live.worker import HostPool, SessionProcess
 from server.live.trial import TrialResult
 
 
@@ -54,6 +54,9 @@ class SessionManager:
         ray_session: The handle class of a Ray-hosted session (``ray`` isolation; its callers pass
             :class:`~server.cluster.sessions.RaySession` with the deployment's namespace bound),
             called as the other handles are, plus this manager's ``owner`` id.
+        sessions_per_process: With ``process`` isolation, how many sessions one child process
+            may host (ticked back to back on one thread: :mod:`server.live.ticker`); 1 gives each
+            session a process of its own. See :class:`~server.live.worker.HostPool`.
         session_options: Keyword options passed to every :class:`LiveSession`.
     """
 
@@ -65,6 +68,7 @@ class SessionManager:
         idle_timeout_s: float = 600.0,
         isolation: Literal["thread", "process", "ray"] = "thread",
         ray_session: Callable[..., SessionHandle] | None = None,
+        sessions_per_process: int = 1,
         **session_options,
     ) -> None:
         if isolation not in ISOLATIONS:
@@ -73,6 +77,7 @@ class SessionManager:
         if isolation == "ray" and ray_session is None:
             raise ConfigError("ray isolation needs the Ray session handle (ray_session)")
         self.ray_session = ray_session
+        self.hosts = HostPool(sessions_per_process) if isolation == "process" else None
         #: This manager's owner id towards Ray-hosted sessions (one per web server).
         self.owner = uuid.uuid4().hex
         self.max_sessions = int(max_sessions)
@@ -109,6 +114,8 @@ class SessionManager:
         for session in sessions:
             # A Ray-hosted session another web server also serves carries on there.
             getattr(session, "leave", session.stop)()
+        if self.hosts is not None:
+            self.hosts.stop()
         if self._executor is not None:
             self._executor.shutdown(wait=True)
             self._executor = None
@@ -170,7 +177,8 @@ class SessionManager:
         if self.isolation == "ray":
             factory = functools.partial(self.ray_session, owner=self.owner)
         else:
-            factory = SessionProcess if self.isolation == "process" else LiveSession
+            factory = functools.partial(SessionProcess, hosts=self.hosts) if self.isolation == "process" \
+                else LiveSession
             merged.pop("on_lost", None)
         session = factory(key, on_trial_end=on_trial_end or self.on_trial_end, executor=self._executor, **merged)
         self._sessions[key] = session

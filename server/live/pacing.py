@@ -1,7 +1,7 @@
 """The simulation thread's pacing record: the session-wide counters and one attempt's summary.
 
 The pacing itself (the tick schedule, catching up, skipping ahead) is
-:meth:`server.live.session.LiveSession._run`; this module keeps what it counts.
+:class:`server.live.ticker.SessionTicker`; this module keeps what it counts.
 """
 
 from __future__ import annotations

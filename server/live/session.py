@@ -3,8 +3,8 @@
 Lifecycle (all methods are thread-safe; the web server calls them from its event loop); the
 interface is :class:`~server.live.contract.SessionHandle`:
 
-1. ``LiveSession(session_id, ...)`` then :meth:`start` starts the simulation thread and the viser
-   server (bound to 127.0.0.1 on a free port).
+1. ``LiveSession(session_id, ...)`` then :meth:`start` starts ticking (see below); the first
+   :meth:`load` starts the viser server (bound to 127.0.0.1 on a free port).
 2. :meth:`load` puts a trial's scene and action map in place (:class:`~server.live.trial.TrialSpec`);
    the arm holds still at home.
 3. :meth:`connect` when the participant's input websocket opens, :meth:`disconnect` when it closes.
@@ -17,11 +17,12 @@ interface is :class:`~server.live.contract.SessionHandle`:
    kept, flagged, and the step is repeated.
 5. Each finished trial is handed to ``on_trial_end`` as a :class:`~server.live.trial.TrialResult`,
    on a worker thread (so persisting it never delays a tick).
-6. :meth:`stop` ends the thread and the viser server.
+6. :meth:`stop` stops ticking and ends the viser server.
 
-The thread ticks at ``rate_hz`` (100 Hz) against the wall clock, sleeping between ticks. When it
-falls behind it catches up on the schedule (up to ``max_catch_up`` ticks, then it skips ahead and
-counts the lost ticks as missed), so the simulated clock keeps to the wall clock. Every
+Its ticker (:mod:`server.live.ticker`: a thread of its own, or one that a process hosting several
+sessions shares) ticks it at ``rate_hz`` (100 Hz) against the wall clock, sleeping between ticks.
+When it falls behind it catches up on the schedule (up to ``max_catch_up`` ticks, then it skips
+ahead and counts the lost ticks as missed), so the simulated clock keeps to the wall clock. Every
 ``stream_every``-th tick (33 Hz by default) the moving geoms' poses go to the viewers, and at once
 on the tick that first acts on a move from rest or a button press (so the response to input is
 never held back for a frame).
@@ -36,6 +37,7 @@ from __future__ import annotations
 import collections
 import threading
 import time
+import zlib
 from collections.abc import Callable
 from concurrent.futures import Executor
 from typing import Any
@@ -43,7 +45,6 @@ from typing import Any
 import numpy as np
 
 from server.control.loop import Command, TickLog
-from server.control.pacing import TickScheduler
 from server.live.input import InputChannel
 from server.live.latency import LatencyProbe
 from server.live.loaded import LoadedTrial
@@ -52,6 +53,7 @@ from server.live.pacing import TimingStats, attempt_timing
 from server.live.recording import DemoTrace
 from server.live.snapshot import IDLE, SessionSnapshot, TrialEnd, trial_snapshot
 from server.live.streaming import SceneStreamer, StreamStats
+from server.live.ticker import SessionTicker
 from server.live.delivery import SerialLane
 from server.live.trial import Interruption, LiveSessionError, SceneInfo, TickChunk, TrialResult, TrialSpec
 from server.sim.scene import Scene
@@ -81,6 +83,8 @@ class LiveSession:
             of trial time, in order with ``on_trial_end`` (whose result then holds only the ticks
             after the last chunk). None keeps every tick for the result.
         flush_every_s: Trial time between tick chunks, in [s].
+        ticker: The :class:`~server.live.ticker.SessionTicker` that ticks this session along with
+            others (a process hosting several sessions shares one); None: a thread of its own.
     """
 
     def __init__(
@@ -99,6 +103,7 @@ class LiveSession:
         observe: bool = False,
         on_ticks: Callable[[TickChunk], None] | None = None,
         flush_every_s: float = 1.0,
+        ticker: SessionTicker | None = None,
     ) -> None:
         self.session_id = session_id
         self.rate_hz = float(rate_hz)
@@ -113,6 +118,9 @@ class LiveSession:
         self.observe = observe
         self.on_ticks = on_ticks
         self.flush_ticks = max(1, round(flush_every_s * self.rate_hz))
+        # An attempt's first chunk is this many ticks short of ``flush_ticks``, a fixed amount per
+        # session: sessions whose trials started together do not hand on their chunks together.
+        self._flush_phase = zlib.crc32(session_id.encode()) % self.flush_ticks
         # Chunks and results go out one after another, even on a pool shared with other sessions.
         self._lane = SerialLane(executor) if executor is not None else None
         self.input = InputChannel(watchdog_s=watchdog_s)
@@ -122,9 +130,9 @@ class LiveSession:
         self._lock = threading.RLock()
         self._prepared: LoadedTrial | None = None
         self._connections = 0
-        self._thread: threading.Thread | None = None
-        self._stop = threading.Event()
-        self._wake = threading.Event()
+        self._ticker = ticker
+        self._own_ticker = ticker is None
+        self._ticking = False
         self._snapshot: SessionSnapshot = IDLE
         self._tick_in_session = 0
         self._result_count = 0
@@ -140,28 +148,40 @@ class LiveSession:
     # Lifecycle.
 
     def start(self) -> None:
-        """Start the simulation thread (and the viser server when streaming)."""
-        if self._thread is not None:
+        """Start ticking: on a thread of its own, or on the shared ticker the session was given."""
+        if self._ticking:
             return
-        self._thread = threading.Thread(target=self._run, name=f"live-{self.session_id[:8]}", daemon=True)
-        self._thread.start()
+        if self._ticker is None:
+            self._ticker = SessionTicker(self.tick_s, max_catch_up=self.max_catch_up,
+                                         name=f"live-{self.session_id[:8]}")
+        self.timing.reset(time.perf_counter())
+        self._ticking = True
+        self._ticker.add(self)
 
     def stop(self, timeout_s: float = 5.0) -> None:
-        """Interrupt any running trial, stop the thread and the viser server."""
+        """Interrupt any running trial, stop ticking (the thread, unless shared) and the viser server."""
         with self._lock:
             self._interrupt("server_stop")
-        self._stop.set()
-        self._wake.set()
-        if self._thread is not None:
-            self._thread.join(timeout_s)
-            self._thread = None
-        if self.streamer is not None:
-            self.streamer.stop()
-            self.streamer = None
+            self._ticking = False
+        if self._ticker is not None:
+            self._ticker.remove(self)
+            if self._own_ticker:
+                self._ticker.stop(timeout_s)
+                self._ticker = None
+        with self._lock:  # a tick under way on a shared ticker finishes first
+            streamer, self.streamer = self.streamer, None
+        if streamer is not None:
+            streamer.stop()
 
     @property
     def alive(self) -> bool:
-        return self._thread is not None and self._thread.is_alive()
+        return self._ticking and self._ticker is not None and self._ticker.alive
+
+    def _wake(self) -> None:
+        """Tell the ticker there may be something to tick."""
+        ticker = self._ticker
+        if ticker is not None:
+            ticker.wake()
 
     def load(self, spec: TrialSpec) -> None:
         """Put ``spec``'s scene and map in place; a running trial is interrupted first.
@@ -179,7 +199,7 @@ class LiveSession:
                 else:
                     self.streamer.rebind(prepared.scene.model, prepared.scene.data)
             self._update_snapshot()
-        self._wake.set()
+        self._wake()
 
     def unload(self) -> None:
         """Drop the loaded trial (interrupting it if it runs); the viewer shows an empty scene."""
@@ -209,7 +229,7 @@ class LiveSession:
         with self._lock:
             self._connections += 1
             self.input.clear()
-        self._wake.set()
+        self._wake()
 
     def disconnect(self) -> None:
         """A participant input connection closed; with none left a running trial is interrupted."""
@@ -345,10 +365,14 @@ class LiveSession:
             delivery()
 
     def _flush_ticks(self, prepared: LoadedTrial) -> None:
-        """Hand on the running trial's ticks as a chunk once ``flush_ticks`` have gathered; the
-        caller holds the lock. The rows are copied here and expanded on the delivery's thread."""
+        """Hand on the running trial's ticks as a chunk once ``flush_ticks`` have gathered (and the
+        ticker lets this session, one a round: :meth:`SessionTicker.take_flush`); the caller holds
+        the lock. The rows are copied here and expanded on the delivery's thread."""
         log = prepared.loop.log
-        if self.on_ticks is None or len(log) - prepared.flushed_ticks < self.flush_ticks:
+        due = self.flush_ticks - (self._flush_phase if prepared.flushed_batches == 0 else 0)
+        if self.on_ticks is None or len(log) - prepared.flushed_ticks < due:
+            return
+        if not self._ticker.take_flush():  # another session of the round did: next round
             return
         raw = log.raw(prepared.flushed_ticks)
         seq = prepared.flushed_batches
@@ -474,57 +498,61 @@ class LiveSession:
     # ---------------------------------------------------------------------------------------------
     # The simulation thread.
 
-    def _run(self) -> None:
-        clock = time.perf_counter
-        now = clock()
+    def _due(self) -> bool:
+        """Whether the ticker should tick this session now (a trial is loaded, and a participant is
+        connected or the trial runs)."""
+        prepared = self._prepared
+        return prepared is not None and (self._connections > 0 or prepared.loop.status.trial_active)
+
+    def _pause(self, now: float) -> None:
+        """The ticker has nothing to tick here: close the ticking segment (for the real-time factor)."""
         timing = self.timing
-        timing.reset(now)
-        schedule = TickScheduler(self.tick_s, max_catch_up=self.max_catch_up, clock=clock)
-        schedule.restart(now)
-        while not self._stop.is_set():
-            prepared = self._prepared
-            if prepared is None or (not self.connected and not prepared.loop.status.trial_active):
-                # Nothing to simulate: idle until woken, then restart the schedule.
-                if timing.segment_start is not None:
-                    timing.active_wall_s += clock() - timing.segment_start
-                    timing.segment_start = None
-                self._wake.wait(0.1)
-                self._wake.clear()
-                schedule.restart()
-                continue
-            if timing.segment_start is None:
-                timing.segment_start = schedule.slot_start
-            started = clock()
-            lateness = started - schedule.slot_start
-            try:
-                self._tick()
-            except Exception as exc:  # noqa: BLE001 - keep the session alive and report it
-                self.last_error = f"tick failed: {exc!r}"
-                with self._lock:
-                    self._interrupt("server_stop")
-                    self._prepared = None
-                    self._update_snapshot()
-                continue
-            finished = clock()
-            duration = finished - started
-            timing.ticks += 1
-            timing.tick_total_s += duration
-            timing.tick_max_s = max(timing.tick_max_s, duration)
-            timing.lateness_max_s = max(timing.lateness_max_s, lateness)
-            if timing.keep_samples:
-                timing.tick_samples.append(duration)
-            pace = schedule.finish(finished)  # sleeps until the next tick is due
-            if pace.missed:
-                timing.missed += 1
-                self._missed_at_wall.append(time.time())
-                timing.skipped += pace.skipped
-                if prepared.loop.status.trial_active and len(prepared.missed_at) < 500:
-                    prepared.missed_at.append(round(prepared.loop.status.trial_time_s, 2))
+        if timing.segment_start is not None:
+            timing.active_wall_s += now - timing.segment_start
+            timing.segment_start = None
+
+    def _paced_tick(self, slot_start: float, clock: Callable[[], float]) -> float | None:
+        """Tick once in the period that began at ``slot_start`` (on ``clock``); the time it
+        finished, or None when the tick failed (the trial was interrupted and unloaded)."""
+        timing = self.timing
+        if timing.segment_start is None:
+            timing.segment_start = slot_start
+        started = clock()
+        try:
+            self._tick()
+        except Exception as exc:  # noqa: BLE001 - keep the session alive and report it
+            self.last_error = f"tick failed: {exc!r}"
+            with self._lock:
+                self._interrupt("server_stop")
+                self._prepared = None
+                self._update_snapshot()
+            return None
+        finished = clock()
+        duration = finished - started
+        timing.ticks += 1
+        timing.tick_total_s += duration
+        timing.tick_max_s = max(timing.tick_max_s, duration)
+        timing.lateness_max_s = max(timing.lateness_max_s, started - slot_start)
+        if timing.keep_samples:
+            timing.tick_samples.append(duration)
+        return finished
+
+    def _paced(self, *, missed: bool, skipped: int) -> None:
+        """Count how the last tick kept its deadline (the ticker's verdict)."""
+        if not missed:
+            return
+        timing = self.timing
+        timing.missed += 1
+        self._missed_at_wall.append(time.time())
+        timing.skipped += skipped
+        prepared = self._prepared
+        if prepared is not None and prepared.loop.status.trial_active and len(prepared.missed_at) < 500:
+            prepared.missed_at.append(round(prepared.loop.status.trial_time_s, 2))
 
     def _tick(self) -> None:
         with self._lock:
             prepared = self._prepared
-            if prepared is None:
+            if prepared is None or not self._ticking:  # stopped while its round was under way
                 return
             loop = prepared.loop
             channel = self.input

@@ -65,7 +65,9 @@ async def web_lifespan(app: FastAPI, *, max_sessions: int | None = None) -> Asyn
         ray_session = functools.partial(
             RaySession, namespace=settings.ray_namespace, resources=settings.ray_session_resources,
         )
-    manager = SessionManager(max_sessions=max_sessions, isolation=isolation, ray_session=ray_session)
+    per_process = int(getattr(app.state, "live_sessions_per_process", settings.live_sessions_per_process))
+    manager = SessionManager(max_sessions=max_sessions, isolation=isolation, ray_session=ray_session,
+                             sessions_per_process=per_process)
     manager.start()
     app.state.live = manager
     app.state.web = runtime = WebRuntime(settings, app.state.session_factory, manager)

@@ -457,6 +457,8 @@ def test_a_session_that_dies_mid_trial_is_explained_and_tried_again(site, browse
     """The participant's simulation process is killed mid-trial (as a cluster node can die): the
     attempt is stored as interrupted with the ticks stored so far, the page says so and waits, and
     Try again starts the step afresh in a new session."""
+    import os
+    import signal
     import time
 
     from sqlalchemy import select
@@ -480,7 +482,7 @@ def test_a_session_that_dies_mid_trial_is_explained_and_tried_again(site, browse
                                       .where(Trial.participant_id == participant_id)))
 
         wait_until(lambda: stored_ticks() >= 100, timeout_s=30, message="a second of ticks stored")
-        session._process.kill()  # the simulation dies
+        os.kill(session.pid, signal.SIGKILL)  # the simulation dies
         until_js(page, "document.getElementById('end-title').textContent === 'Trial interrupted'")
         assert "What you did so far is saved" in page.inner_text("#end-text")
         assert page.inner_text("#end-continue") == "Try again"
