@@ -9,6 +9,7 @@ import time
 import pytest
 
 from server.live.snapshot import IDLE, SessionSnapshot
+from server.live.trial import LiveSessionError
 from server.live.worker import HostPool, SessionHost, SessionProcess, _Outbox, _Pipe
 
 
@@ -164,3 +165,30 @@ def test_a_pool_spreads_sessions_over_the_cores_before_it_fills_a_process(monkey
 def test_a_pool_refuses_no_room():
     with pytest.raises(ValueError, match="at least 1"):
         HostPool(0)
+
+
+def test_a_shared_process_that_dies_ends_all_its_sessions_and_a_new_one_takes_its_place():
+    import os
+    import signal
+
+    from server.live.manager import SessionManager
+
+    manager = SessionManager(isolation="process", sessions_per_process=2, stream=False)
+    manager.hosts.spread = 1
+    manager.start()
+    try:
+        a, b = manager.get_or_create("dies-a"), manager.get_or_create("dies-b")
+        assert a.pid == b.pid and a.alive and b.alive
+        os.kill(a.pid, signal.SIGKILL)
+        deadline = time.monotonic() + 10
+        while a.alive or b.alive:
+            assert time.monotonic() < deadline, "the handles did not notice their process died"
+            time.sleep(0.02)
+        with pytest.raises(LiveSessionError, match="stopped|not running"):
+            a.counters()
+        again = manager.get_or_create("dies-a")  # the dead one is replaced, in a new process
+        assert again is not a and again.alive and again.pid != a.pid
+        assert again.counters()["ticks"] == 0
+    finally:
+        manager.stop()
+    assert manager.hosts.hosts() == []
