@@ -192,3 +192,17 @@ def test_a_shared_process_that_dies_ends_all_its_sessions_and_a_new_one_takes_it
     finally:
         manager.stop()
     assert manager.hosts.hosts() == []
+
+
+def test_a_process_that_cannot_start_reports_why_and_leaves_no_host_behind(monkeypatch):
+    import multiprocessing.process
+
+    def refuse(self):
+        raise OSError("no processes left")
+
+    monkeypatch.setattr(multiprocessing.process.BaseProcess, "start", refuse)
+    pool = HostPool(2)
+    handle = SessionProcess("cannot-start", stream=False, hosts=pool)
+    with pytest.raises(OSError, match="no processes left"):
+        handle.start()
+    assert pool.hosts() == [] and not handle.alive

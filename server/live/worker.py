@@ -285,10 +285,12 @@ class SessionHost:
                 return
             context = process_context()
             parent, child = context.Pipe(duplex=True)
-            self._conn = parent
-            self._process = context.Process(target=_host_main, args=(child,), name="live-host", daemon=True)
-            self._process.start()
-            child.close()
+            process = context.Process(target=_host_main, args=(child,), name="live-host", daemon=True)
+            try:
+                process.start()
+            finally:
+                child.close()
+            self._conn, self._process = parent, process
             self._reader = threading.Thread(target=self._read, name="live-pipe", daemon=True)
             self._reader.start()
 
