@@ -41,7 +41,8 @@ def test_thread_names_map_to_what_the_threads_do():
     assert _thread_role("live-abcdefgh", "abcdefgh-1234") == "simulation"
     assert _thread_role("Thread-1 (<lambda>)") == "viser event loop"
     assert _thread_role("live-results_0") == "results"
-    assert _thread_role("live-pipe-particip") == "session pipes"
+    assert _thread_role("live-pipe") == "session pipes"  # the web server's reader of a host's pipe
+    assert _thread_role("live-ticker") == "simulation"  # a ticker that several sessions share
     assert _roles({"live-results_0": 1.0, "live-results_1": 0.5, "MainThread": 0.25}) == {
         "results": 1.5, "MainThread": 0.25}
 

@@ -388,7 +388,7 @@ def _thread_role(name: str, session_id: str = "") -> str:
     """What a thread does, from its name (the parts of a name that differ per session dropped)."""
     if (session_id and name == f"live-{session_id[:8]}") or name == SHARED_NAME:
         return "simulation"
-    if name.startswith("live-pipe-"):
+    if name.startswith("live-pipe"):
         return "session pipes"
     if name.startswith("live-results"):
         return "results"
