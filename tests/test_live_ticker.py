@@ -137,11 +137,11 @@ def trials_running(sessions: list[LiveSession], ticker: SessionTicker | None = N
 def test_live_sessions_share_a_ticker_and_hand_on_their_chunks_in_different_rounds():
     ticker = SessionTicker(0.01, max_catch_up=5)
     names = same_phase_names(2, 20)
-    chunks: dict[str, list[tuple[int, float]]] = {name: [] for name in names}
+    chunks: dict[str, list[tuple[int, int]]] = {name: [] for name in names}
 
     def collect(name: str):
-        # The chunk arrives on the delivery thread; its wall time tells which round handed it on.
-        return lambda chunk: chunks[name].append((chunk.seq, time.perf_counter()))
+        # Without an executor a chunk is handed on in the tick itself: in the ticker's round.
+        return lambda chunk: chunks[name].append((chunk.seq, ticker.rounds))
 
     sessions = [LiveSession(name, stream=False, ticker=ticker, on_ticks=collect(name), flush_every_s=0.2)
                 for name in names]
@@ -150,8 +150,8 @@ def test_live_sessions_share_a_ticker_and_hand_on_their_chunks_in_different_roun
         assert all(s.alive for s in sessions)
         assert ticker.alive and ticker.name == SHARED_NAME
         assert all(s.timing.ticks > 40 for s in sessions)
-        for (_, at_a), (_, at_b) in zip(*(chunks[name][:3] for name in names)):
-            assert abs(at_a - at_b) >= 0.005  # a period apart, not in one round
+        rounds = [round_ for name in names for _, round_ in chunks[name][:3]]
+        assert len(set(rounds)) == len(rounds)  # never two in one round
         assert [seq for seq, _ in chunks[names[0]][:3]] == [0, 1, 2]
     assert not any(s.alive for s in sessions)
 

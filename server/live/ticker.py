@@ -61,6 +61,8 @@ class SessionTicker:
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._flush_free = True
+        #: Rounds ticked so far (a round ticks every due session once).
+        self.rounds = 0
 
     def take_flush(self) -> bool:
         """Whether the session being ticked may hand on its tick chunk in this round (one may)."""
@@ -130,6 +132,7 @@ class SessionTicker:
                 continue
             slot_start, deadline = schedule.slot_start, schedule.next_deadline
             self._flush_free = True
+            self.rounds += 1
             ticked = []
             for session in due:
                 done = session._paced_tick(slot_start, clock)
