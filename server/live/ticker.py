@@ -9,10 +9,13 @@ after the other, then sleeps until the next period.
 Why share: a tick that follows a sleep runs on cold caches. The physics of one pick-and-place tick
 costs about 96 µs back to back and 200-250 µs paced at 100 Hz (``teleop-study bench``); a session's
 whole tick about 0.69 ms of CPU alone and 0.48 ms beside seven others on one thread. One thread per
-host also wakes the machine 100 times a second instead of 100 times per session.
+host also wakes the machine 100 times a second instead of 100 times per session. The price: a
+round that ends late makes every session in it miss. With 16 sessions on 2 cores the shared tick
+cost 18-26 % less CPU and missed far more, so the web server keeps one session a process by
+default (``benchmarks/README.md``, "Sessions sharing a process").
 
 The schedule is :class:`~server.control.pacing.TickScheduler`'s, shared: a period's deadline is the
-same for all its sessions. A session's tick *missed* when it finished after that deadline (a
+same for all its sessions. A session's tick is *missed* when it finishes after that deadline (a
 session later in the round waits for the ones before it, which is lateness it really has); the
 deadlines the round skips to catch up count as skipped for every session it ticked.
 
