@@ -502,7 +502,7 @@ class LiveSession:
         """Whether the ticker should tick this session now (a trial is loaded, and a participant is
         connected or the trial runs)."""
         prepared = self._prepared
-        return prepared is not None and (self._connections > 0 or prepared.loop.status.trial_active)
+        return prepared is not None and (self.connected or prepared.loop.status.trial_active)
 
     def _pause(self, now: float) -> None:
         """The ticker has nothing to tick here: close the ticking segment (for the real-time factor)."""

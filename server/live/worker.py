@@ -262,11 +262,11 @@ def _host_main(conn) -> None:
 
 
 class SessionHost:
-    """A child process that hosts up to ``capacity`` sessions (see the module docstring); the web
-    server's end of its pipe. :class:`SessionProcess` handles open their sessions in it."""
+    """A child process that hosts live sessions (see the module docstring; :class:`HostPool`
+    bounds how many); the web server's end of its pipe. :class:`SessionProcess` handles open their
+    sessions in it."""
 
-    def __init__(self, capacity: int = 1) -> None:
-        self.capacity = int(capacity)
+    def __init__(self) -> None:
         #: Sessions placed here (by :class:`HostPool`), open or opening.
         self.placed = 0
         self._lock = threading.Lock()
@@ -419,7 +419,7 @@ class HostPool:
             self._hosts = [h for h in self._hosts if h.alive or h.pid is None]
             open_hosts = [h for h in self._hosts if h.placed < self.per_process]
             if not open_hosts or (len(self._hosts) < self.spread and all(h.placed for h in open_hosts)):
-                host = SessionHost(self.per_process)
+                host = SessionHost()
                 self._hosts.append(host)
             else:
                 host = min(open_hosts, key=lambda h: h.placed)
@@ -502,7 +502,7 @@ class SessionProcess(RemoteHandle):
     def start(self) -> None:
         if self._host is not None:
             return
-        host = self._hosts.acquire() if self._hosts is not None else SessionHost(1)
+        host = self._hosts.acquire() if self._hosts is not None else SessionHost()
         self._closed.clear()
         try:
             host.open(self)
@@ -559,10 +559,10 @@ class SessionProcess(RemoteHandle):
             raise LiveSessionError(f"session {self.session_id!r} is not running")
         try:
             return host.request(lambda call_id: ("call", self.session_id, call_id, name, args, kwargs), timeout_s)
-        except LiveSessionError as exc:
+        except LiveSessionError:
             if self._closed.is_set() or not host.alive:
                 raise LiveSessionError(f"session {self.session_id!r} has stopped") from None
-            raise exc
+            raise
 
     def _received(self, kind: str, body: tuple) -> None:
         """A message from the session (its host's reader thread passes it on)."""
