@@ -131,19 +131,32 @@ def test_tick_batches_round_trip():
         np.testing.assert_array_equal(decoded[name], values)
 
 
-def test_tick_batches_are_stored_uncompressed_and_compressed_ones_still_read_back():
-    columns = {"t": np.arange(50) / 100.0, "mode": np.zeros(50, dtype=int), "q_0": np.sin(np.arange(50))}
+def test_tick_batches_are_stored_as_one_record_array_and_earlier_archives_still_read_back():
+    columns = {"t": np.arange(50) / 100.0, "mode": np.zeros(50, dtype=np.int8), "q_0": np.sin(np.arange(50))}
     blob, _, _ = encode_batch(columns)
-    with zipfile.ZipFile(io.BytesIO(blob)) as archive:
-        assert {info.compress_type for info in archive.infolist()} == {zipfile.ZIP_STORED}
-    earlier = io.BytesIO()
-    np.savez_compressed(earlier, **columns)  # what batches stored before looked like
-    for stored in (blob, earlier.getvalue()):
+    records = np.load(io.BytesIO(blob), allow_pickle=False)  # one .npy, not a zip of one per column
+    assert isinstance(records, np.ndarray) and records.dtype.names == ("t", "mode", "q_0")
+    assert records.dtype["mode"] == np.int8 and records.shape == (50,)
+    earlier = []
+    for save in (np.savez, np.savez_compressed):  # what batches stored before looked like
+        archive = io.BytesIO()
+        save(archive, **columns)
+        earlier.append(archive.getvalue())
+    with zipfile.ZipFile(io.BytesIO(earlier[0])) as archive:
+        assert len(archive.infolist()) == len(columns)
+    for stored in (blob, *earlier):
         decoded = decode_batch(stored)
         assert list(decoded) == list(columns)
         for name, values in columns.items():
             np.testing.assert_array_equal(decoded[name], values)
-            assert decoded[name].dtype == values.dtype
+            assert decoded[name].dtype == values.dtype and decoded[name].flags.c_contiguous
+
+
+def test_a_stored_blob_that_is_not_a_record_array_is_refused():
+    plain = io.BytesIO()
+    np.save(plain, np.zeros(4))
+    with pytest.raises(TickBatchError, match="1-D record array"):
+        decode_batch(plain.getvalue())
 
 
 @pytest.mark.parametrize(

@@ -1,15 +1,17 @@
-"""Tick logs in batches: one ``tick_batches`` row holds a few hundred ticks as an ``.npz``.
+"""Tick logs in batches: one ``tick_batches`` row holds a few hundred ticks as one ``.npy`` record array.
 
 A batch is a mapping ``column -> (n,) array`` with the control loop's columns (``t``, ``axis_0``,
 ``axis_1``, ``gripper_cmd``, buttons, ``mode``, ``q_i``, ``qdot_i``, ``qdot_cmd_i``, ``ee_*``,
 ``gripper_pos``, ``obj_<name>_*``); every column has the same length. Arrays are stored with their
 own dtype (float64 for measurements, integers for modes and buttons) and read back without pickle.
 
-Batches are written uncompressed: deflate saves under a fifth of a batch of simulated measurements
-(46 kB -> 37.5 kB for a second of ``pick_place``: float64 state barely compresses) and costs three
-times the encoding (3.7 ms against 1.2 ms a batch, one batch per running session per second, on
-the web server's storage thread). :func:`decode_batch` reads both, so batches stored compressed
-by earlier versions read back unchanged.
+A batch is written as one numpy structured array (a field per column, ``np.save``): one header and
+one block of rows. Earlier versions wrote an ``.npz`` archive, one zip member per column (about
+fifty), first deflated and then stored; the archive's per-member headers, checksums and ``.npy``
+headers made it ten times the cost (2.2-2.6 ms against 0.25 ms a batch of a second of
+``pick_place``, on the web server's storage thread, once per running session per second) and a
+quarter larger (50.7 against 39.2 kB). Deflate saves under a fifth of float64 state. :func:`decode_batch`
+reads all three, so batches stored by earlier versions read back unchanged.
 """
 
 from __future__ import annotations
@@ -21,7 +23,8 @@ import numpy as np
 
 from server.kernel.errors import TeleopStudyError
 
-ENCODING = "npz"
+#: The ``encoding`` recorded with a batch written now (earlier batches say ``npz``).
+ENCODING = "npy-records"
 #: A batch larger than this is refused (the loop flushes every few hundred ticks).
 MAX_TICKS_PER_BATCH = 10_000
 MAX_COLUMNS = 512
@@ -64,12 +67,20 @@ def check_batch(columns: Mapping[str, np.ndarray]) -> tuple[dict[str, np.ndarray
 def encode_batch(columns: Mapping[str, np.ndarray]) -> tuple[bytes, list[str], int]:
     """Encode a batch; returns the blob, the column names in order, and the tick count."""
     arrays, n = check_batch(columns)
+    records = np.empty(n, dtype=[(name, array.dtype) for name, array in arrays.items()])
+    for name, array in arrays.items():
+        records[name] = array
     buffer = io.BytesIO()
-    np.savez(buffer, **arrays)
+    np.save(buffer, records, allow_pickle=False)
     return buffer.getvalue(), list(arrays), n
 
 
 def decode_batch(blob: bytes) -> dict[str, np.ndarray]:
-    """The columns of a stored batch."""
-    with np.load(io.BytesIO(blob), allow_pickle=False) as archive:
+    """The columns of a stored batch (a record array, or an ``.npz`` of earlier versions)."""
+    loaded = np.load(io.BytesIO(blob), allow_pickle=False)
+    if isinstance(loaded, np.ndarray):
+        if loaded.dtype.names is None or loaded.ndim != 1:
+            raise TickBatchError(f"a stored tick batch must be a 1-D record array, got {loaded.dtype} {loaded.shape}")
+        return {name: np.ascontiguousarray(loaded[name]) for name in loaded.dtype.names}
+    with loaded as archive:
         return {name: archive[name] for name in archive.files}
