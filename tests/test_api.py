@@ -470,3 +470,33 @@ def test_serve_on_a_fresh_checkout_then_kill_minus_nine(tmp_path, run_participan
         assert db.scalar(select(func.count(SurveyResponse.id))) == 4
         assert db.scalar(select(func.count(StepCompletion.id)).where(StepCompletion.step_key == "consent")) == 1
     engine.dispose()
+
+
+def test_serve_does_not_deflate_websocket_messages(tmp_path):
+    """A browser offers per-message deflate on every websocket; ``serve`` declines it (viewer
+    frames barely compress, and deflating each cost the web server 71 µs: server/api/app.py)."""
+    import asyncio
+
+    import websockets.asyncio.client
+
+    from server.commands.serve import uvicorn_config
+    from tests.conftest import DEMO_PROTOCOL
+    from tests.e2e.support import ServerThread, build_app, create_study, free_port, make_settings
+
+    port = free_port()
+    base = f"http://127.0.0.1:{port}"
+    settings = make_settings(tmp_path, port=port, public_base_url=base)
+    app = build_app(settings)
+    [enrolled] = create_study(app, DEMO_PROTOCOL, 1, base)
+
+    async def negotiated(url: str) -> tuple[list, str | None]:
+        async with websockets.asyncio.client.connect(url, compression="deflate", origin=base) as ws:
+            extensions = list(ws.protocol.extensions)
+            offered = ws.request.headers.get("Sec-WebSocket-Extensions")
+            await ws.wait_closed()  # the demo's next step is its consent page, not a trial
+            return extensions, offered
+
+    with ServerThread(app, settings.port, config=uvicorn_config(app, settings)) as server:
+        extensions, offered = asyncio.run(negotiated(f"ws://127.0.0.1:{settings.port}/p/{enrolled.token}/input"))
+    assert offered is not None and "permessage-deflate" in offered  # the client did ask
+    assert extensions == []

@@ -33,6 +33,15 @@ from server.services.errors import (
 from server.storage.engine import make_engine, make_session_factory
 from server.storage.ticks import TickBatchError
 
+#: The app's websockets go without per-message deflate (uvicorn's ``ws_per_message_deflate``, as
+#: ``serve``, the benchmarks and the web tests run it). A viewer frame (pick and place: 952 bytes of
+#: float32 poses, 33 a second) deflates only to 536 bytes and costs the web server 71 µs to deflate,
+#: and the browser to inflate, on this project's 2-core machine: 2.3 ms of the web server's CPU a
+#: second per participant for 14 kB/s saved. The HUD status and input messages are a few hundred
+#: bytes; the scene's geometry, sent once, 20 kB.
+WS_PER_MESSAGE_DEFLATE = False
+
+
 #: HTTP status of each error family; the first match in order wins.
 ERROR_STATUS: tuple[tuple[type[Exception], int], ...] = (
     (TooManyAttemptsError, 429),

@@ -167,7 +167,7 @@ def _serve(n_participants: int, *, task: str, max_sessions: int, same_origin_vie
     the sessions one process hosts)."""
     import uvicorn
 
-    from server.api.app import create_app
+    from server.api.app import WS_PER_MESSAGE_DEFLATE, create_app
     from server.core.config import Settings
     from server.protocols import parse_protocol
     from server.services import enrolment, runs, studies
@@ -192,7 +192,8 @@ def _serve(n_participants: int, *, task: str, max_sessions: int, same_origin_vie
             participant = enrolment.participant_by_token(db, person.token)
             for step in ("consent", "instructions"):
                 runs.complete_step(db, participant, step, idempotency_key=f"bench-{step}-{person.participant}")
-    config = uvicorn.Config(app, host="127.0.0.1", port=port, log_level="error", lifespan="on")
+    config = uvicorn.Config(app, host="127.0.0.1", port=port, log_level="error", lifespan="on",
+                            ws_per_message_deflate=WS_PER_MESSAGE_DEFLATE)  # as ``serve`` runs it
     server = uvicorn.Server(config)
     thread = threading.Thread(target=server.run, daemon=True)
     thread.start()

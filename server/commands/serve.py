@@ -228,6 +228,8 @@ def uvicorn_config(app, settings: Settings, *, log_level: str = "warning"):
     """
     import uvicorn
 
+    from server.api.app import WS_PER_MESSAGE_DEFLATE
+
     trusted = settings.forwarded_allow_ips.strip()
     config = uvicorn.Config(
         app,
@@ -236,6 +238,7 @@ def uvicorn_config(app, settings: Settings, *, log_level: str = "warning"):
         log_level=log_level,
         proxy_headers=bool(trusted),
         forwarded_allow_ips=trusted or None,
+        ws_per_message_deflate=WS_PER_MESSAGE_DEFLATE,
     )
     # After the Config, which sets uvicorn's loggers up.
     access = logging.getLogger("uvicorn.access")

@@ -65,7 +65,10 @@ class ServerThread:
         self.app = app
         self.port = port
         self.url = f"http://127.0.0.1:{port}"
-        config = config or uvicorn.Config(app, host="127.0.0.1", port=port, log_level="warning", lifespan="on")
+        from server.api.app import WS_PER_MESSAGE_DEFLATE
+
+        config = config or uvicorn.Config(app, host="127.0.0.1", port=port, log_level="warning", lifespan="on",
+                                          ws_per_message_deflate=WS_PER_MESSAGE_DEFLATE)
         self.server = uvicorn.Server(config)
         self.thread = threading.Thread(target=self.server.run, name="uvicorn-test", daemon=True)
 
