@@ -54,6 +54,7 @@ def test_a_tiny_ray_benchmark_compares_both_isolations_end_to_end():
         assert row["sessions"] == 1 and row["ticks"] > 0 and 0 <= row["missed_ticks"] <= row["ticks"]
         assert 0.5 < row["worst_real_time_factor"] < 1.5
         assert row["latency_probes"] == 3 and 0 < row["input_to_pose_server_p95_ms"] < 1000
+        assert 5 < row["machine_physics_p50_us"] < 50_000  # the machine's speed, timed before the run
     process, on_ray = result["table"]
     assert "input_hop_round_trip_p95_ms" not in process
     assert 0 < on_ray["input_hop_round_trip_p50_ms"] <= on_ray["input_hop_round_trip_p95_ms"] < 1000

@@ -150,6 +150,7 @@ def _summary(label: str, run: dict[str, Any], lat: dict[str, Any] | None, hop: d
         "latency_probes": server.get("n"),
         "viewer_frames_received_min": min(run.get("viewer_frames_received") or [0]),
         "load_average": [run["load_average_before"], run["load_average_after"]],
+        "machine_physics_p50_us": run["machine_physics_p50_us"],
     }
     if hop is not None:
         trip = hop.get("input_round_trip", {})

@@ -447,6 +447,15 @@ def _spread(values: list[float]) -> dict[str, float] | None:
     return {"mean": round(float(np.mean(values)), 4), "min": round(min(values), 4), "max": round(max(values), 4)}
 
 
+def machine_physics_p50_us(task: str = "pick_place") -> float:
+    """The median time [µs] of one tick's physics substeps of ``task`` run flat out here: the
+    machine's speed, which on a shared virtual machine moves by half from one day to the next
+    (benchmarks/README.md); ``teleop-study bench``'s ``physics_p50_us``."""
+    from server.bench.control import run_bench
+
+    return run_bench(task=task, robot=None, map_name="joint_ms", seconds=3.0, paced=False)["physics_p50_us"]
+
+
 def concurrency(n_sessions: int, *, seconds: float = 20.0, warmup_s: float = 4.0, task: str = "pick_place",
                 isolation: str = "process", per_process: int = 1) -> dict[str, Any]:
     """Run ``n_sessions`` participants at once through the whole stack; per-session timing.
@@ -454,8 +463,11 @@ def concurrency(n_sessions: int, *, seconds: float = 20.0, warmup_s: float = 4.0
     A session *holds 100 Hz* when its real-time factor is within 1.00 ± 0.01 and fewer than 0.1%
     of its ticks missed their deadline, over the measured window. With ``per_process`` above 1
     the sessions share processes (:class:`~server.live.worker.HostPool`); a session's CPU is then
-    its process's shared out by ticks.
+    its process's shared out by ticks. ``machine_physics_p50_us`` is this machine's speed at the
+    start: the task's physics substeps of a tick run flat out in this process (as ``teleop-study
+    bench`` times them), before any session starts.
     """
+    machine_physics_us = machine_physics_p50_us(task)
     served = _serve(n_sessions, task=task, max_sessions=max(n_sessions, 1), isolation=isolation,
                     per_process=per_process)
     try:
@@ -519,6 +531,7 @@ def concurrency(n_sessions: int, *, seconds: float = 20.0, warmup_s: float = 4.0
             "seconds": seconds,
             "load_average_before": load_before,
             "load_average_after": load_average(),
+            "machine_physics_p50_us": machine_physics_us,
             "server_process_cpu_cores": round(server_cpu_cores, 3),
             "sessions_per_process": per_process,
             "processes": len(process_cores),
