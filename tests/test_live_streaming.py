@@ -11,7 +11,7 @@ import pytest
 
 from server.live.frames import decode_frame, pose_updates
 from server.live.geometry import quaternion_multiply, scene_batches
-from server.live.streaming import SceneStreamer
+from server.live.streaming import SceneStreamer, _MovingInstances
 from server.sim.scene import Scene
 from server.sim.tasks import task_names
 
@@ -54,6 +54,37 @@ def test_instance_poses_match_mujoco(scene):
             assert min(np.abs(quats[i] - expected).max(), np.abs(quats[i] + expected).max()) < 1e-9
             z_axis = data.geom_xmat[geom].reshape(3, 3)[:, 2]
             np.testing.assert_allclose(positions[i], data.geom_xpos[geom] + batch.offsets[i] * z_axis, atol=1e-12)
+
+
+@pytest.mark.parametrize("task", task_names())
+def test_a_frame_s_poses_are_each_batch_s_poses_in_float32(task):
+    """The streamer's one-pass poses (flat takes, one matmul) are the batches' own, every task."""
+    scene = Scene(task)
+    scene.reset(2)
+    for _ in range(30):
+        mujoco.mj_step(scene.model, scene.data)
+    batches = [b for b in scene_batches(scene.model) if b.dynamic]
+    moving = _MovingInstances(batches)
+    positions, wxyzs = moving.poses(scene.data)
+    assert positions.dtype == wxyzs.dtype == np.float32
+    for batch, rows in zip(batches, moving.slices):
+        np.testing.assert_array_equal(positions[rows], batch.positions(scene.data).astype(np.float32))
+        np.testing.assert_allclose(wxyzs[rows], batch.wxyzs(scene.data).astype(np.float32), atol=1e-6)
+
+
+def test_only_the_batches_that_moved_are_changed(scene):
+    batches = [b for b in scene_batches(scene.model) if b.dynamic]
+    moving = _MovingInstances(batches)
+    assert len(batches) >= 2
+    first = moving.poses(scene.data)
+    assert moving.changed(*first, None) == list(range(len(batches)))  # nothing sent yet: all
+    assert moving.changed(*moving.poses(scene.data), first) == []  # nothing moved
+    positions, wxyzs = (a.copy() for a in first)
+    last = moving.slices[-1]
+    wxyzs[last.stop - 1, 0] += 0.5  # the last instance of the last batch turns
+    assert moving.changed(positions, wxyzs, first) == [len(batches) - 1]
+    positions[moving.slices[0].start, 2] += 0.01  # and the first of the first moves
+    assert moving.changed(positions, wxyzs, first) == [0, len(batches) - 1]
 
 
 def test_capsule_caps_sit_at_the_ends_of_the_segment(scene):
@@ -197,7 +228,8 @@ def test_a_viewer_that_connects_later_sees_the_latest_poses(scene, streamer):
     initial, _ = _replay(streamer.port)
     latest = pose_updates(initial)
     for index, (handle, batch) in enumerate(zip(streamer._dynamic_handles, streamer.dynamic)):
-        sent_positions, sent_wxyzs = streamer._last_sent[index]
+        rows = streamer._moving.slices[index]
+        sent_positions, sent_wxyzs = (array[rows] for array in streamer._last_frame)
         np.testing.assert_array_equal(handle.batched_positions, sent_positions)  # what the handle reads back
         if batch.name in latest:
             np.testing.assert_array_equal(latest[batch.name]["batched_positions"].reshape(-1, 3), sent_positions)
