@@ -22,7 +22,7 @@ from dataclasses import dataclass, field
 import mujoco
 import numpy as np
 
-from server.live.geometry import UNIT_MESHES, GeomBatch, quaternion_multiply, scene_batches
+from server.live.geometry import UNIT_MESHES, GeomBatch, scene_batches
 
 
 _RICH_LOCK = threading.Lock()
@@ -139,8 +139,8 @@ class _MovingInstances:
     float32): the positions and the offsets' axes are taken from the flat ``geom_xpos`` and
     ``geom_xmat`` with precomputed indices, and each orientation is its body's quaternion times a
     fixed 4x4 matrix (the right product with the geom's local orientation) in one ``matmul``.
-    That took a pose frame of pick and place (25 moving instances, three batches) from 129 to
-    about 40 µs before any message is queued. :meth:`changed` tells which batches differ from the
+    That took a pose frame of pick and place (25 moving instances, three batches) from 66 to
+    33 µs before any message is queued. :meth:`changed` tells which batches differ from the
     last frame sent, with one comparison over all instances.
     """
 

@@ -5,13 +5,13 @@ A batch is a mapping ``column -> (n,) array`` with the control loop's columns (`
 ``gripper_pos``, ``obj_<name>_*``); every column has the same length. Arrays are stored with their
 own dtype (float64 for measurements, integers for modes and buttons) and read back without pickle.
 
-A batch is written as one numpy structured array (a field per column, ``np.save``): one header and
-one block of rows. Earlier versions wrote an ``.npz`` archive, one zip member per column (about
-fifty), first deflated and then stored; the archive's per-member headers, checksums and ``.npy``
-headers made it ten times the cost (2.2-2.6 ms against 0.25 ms a batch of a second of
+A batch is written as one numpy structured array (a field per column, ``np.save``): one header
+and one block of rows. Earlier versions wrote an ``.npz`` archive, one zip member per column
+(about fifty), first deflated and then stored; the archive's per-member headers, checksums and
+``.npy`` headers made it ten times the cost (2.2-2.6 ms against 0.25 ms a batch of a second of
 ``pick_place``, on the web server's storage thread, once per running session per second) and a
-quarter larger (50.7 against 39.2 kB). Deflate saves under a fifth of float64 state. :func:`decode_batch`
-reads all three, so batches stored by earlier versions read back unchanged.
+quarter larger (50.7 against 39.2 kB); deflate saves under a fifth of float64 state.
+:func:`decode_batch` reads all three, so batches stored by earlier versions read back unchanged.
 """
 
 from __future__ import annotations
