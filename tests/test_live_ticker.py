@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import os
 import threading
 import time
 import zlib
@@ -10,7 +11,7 @@ import zlib
 import pytest
 
 from server.live.session import LiveSession
-from server.live.ticker import SHARED_NAME, SessionTicker
+from server.live.ticker import SHARED_NAME, SessionTicker, realtime_permitted
 from server.live.trial import TickChunk, TrialSpec
 
 SPEC = TrialSpec(key="t1", task="pick_place", map="cartesian_ms", time_limit_s=30.0, seed=3)
@@ -32,6 +33,7 @@ class Slow:
         self.ticks = self.missed = self.skipped = 0
         self.due = True
         self.threads: set[str] = set()
+        self.policies: set[int] = set()  # the ticking thread's scheduling policy
 
     def _due(self) -> bool:
         return self.due
@@ -41,6 +43,7 @@ class Slow:
 
     def _paced_tick(self, slot_start: float, clock) -> float:
         self.threads.add(threading.current_thread().name)
+        self.policies.add(os.sched_getscheduler(0))
         time.sleep(self.tick_cost_s)
         self.ticks += 1
         return clock()
@@ -195,3 +198,59 @@ def test_each_session_hands_on_its_first_chunk_at_its_own_phase_then_every_perio
     for name, phase in zip(names, phases):
         # Trials that start together hand on their chunks apart: the first is short by the phase.
         assert chunks[name][:3] == [50 - phase, 50, 50]
+
+
+def _tick_a_little(ticker: SessionTicker) -> Slow:
+    session = Slow("rt", 0.0, ticker.tick_s)
+    ticker.add(session)
+    try:
+        wait_for(lambda: session.ticks >= 5)
+    finally:
+        ticker.stop()
+    return session
+
+
+def test_a_ticker_asked_for_real_time_ticks_under_sched_fifo():
+    why_not = realtime_permitted(10)
+    if why_not is not None:
+        pytest.skip(why_not)
+    ticker = SessionTicker(0.01, max_catch_up=5, realtime_priority=10)
+    session = _tick_a_little(ticker)
+    assert session.policies == {os.SCHED_FIFO}
+    assert ticker.realtime and ticker.realtime_error is None
+    assert os.sched_getscheduler(0) == os.SCHED_OTHER  # the probe and the ticker left this thread alone
+
+
+def test_a_ticker_at_priority_0_ticks_under_the_normal_policy():
+    ticker = SessionTicker(0.01, max_catch_up=5, realtime_priority=0)
+    session = _tick_a_little(ticker)
+    assert session.policies == {os.SCHED_OTHER}
+    assert not ticker.realtime and ticker.realtime_error is None
+
+
+def test_a_ticker_not_permitted_real_time_says_why_and_ticks_all_the_same(monkeypatch):
+    def refuse(pid, policy, param):
+        raise PermissionError(1, "Operation not permitted")
+
+    monkeypatch.setattr(os, "sched_setscheduler", refuse)
+    assert "CAP_SYS_NICE" in realtime_permitted(10)
+    ticker = SessionTicker(0.01, max_catch_up=5, realtime_priority=10)
+    session = _tick_a_little(ticker)
+    assert session.ticks >= 5 and session.policies == {os.SCHED_OTHER}
+    assert not ticker.realtime and "CAP_SYS_NICE" in ticker.realtime_error
+
+
+def test_a_session_s_own_ticker_takes_its_real_time_priority_and_its_counters_say_so():
+    why_not = realtime_permitted(10)
+    if why_not is not None:
+        pytest.skip(why_not)
+    for priority, expected in ((10, True), (0, False)):
+        session = LiveSession(f"rt-{priority}", stream=False, realtime_priority=priority)
+        session.load(SPEC)
+        session.connect()
+        session.start()
+        try:
+            wait_for(lambda: session.timing.ticks >= 3)
+            assert session.counters()["realtime"] is expected
+        finally:
+            session.stop()

@@ -106,6 +106,27 @@ def test_the_benchmarks_read_a_child_s_missed_ticks_and_its_threads_through_the_
     assert not handle.alive
 
 
+def test_a_session_process_s_simulation_thread_runs_real_time_when_asked():
+    from server.live.ticker import realtime_permitted
+    from server.live.trial import TrialSpec
+
+    why_not = realtime_permitted(10)
+    if why_not is not None:
+        pytest.skip(why_not)
+    handle = SessionProcess("rt-child", stream=False, realtime_priority=10)
+    handle.start()
+    try:
+        handle.load(TrialSpec(key="t1", task="pick_place", robot="panda", map="cartesian_ms", seed=1))
+        handle.connect()
+        deadline = time.monotonic() + 20
+        while handle.counters()["ticks"] < 3:
+            assert time.monotonic() < deadline, "the session does not tick"
+            time.sleep(0.05)
+        assert handle.counters()["realtime"] is True  # its ticker, in the child, got SCHED_FIFO
+    finally:
+        handle.stop()
+
+
 def test_sessions_of_one_pool_share_a_process_and_each_keeps_its_own_state():
     from server.live.trial import TrialSpec
 

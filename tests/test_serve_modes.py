@@ -130,3 +130,25 @@ def test_the_docs_page_loads_swagger_ui_from_the_package_and_nothing_from_the_ne
             assert client.get(f"/docs/assets/{name}").status_code == 404, name
     with TestClient(create_app(make_settings(tmp_path, environment="production"))) as client:
         assert client.get("/docs/assets/swagger-ui-bundle.js").status_code == 404
+
+
+def test_serve_says_how_the_simulation_threads_will_be_scheduled(tmp_path, monkeypatch):
+    import os
+
+    from pydantic import ValidationError
+
+    from server.live.ticker import realtime_permitted
+
+    prepared = prepare(settings_for(tmp_path), demo=False)
+
+    def line(**overrides) -> str:
+        lines = startup_lines(settings_for(tmp_path, **overrides), prepared)
+        return next(line for line in lines if line.startswith("  live sessions' simulation threads: "))
+
+    assert "normal policy (TELEOP_LIVE_REALTIME_PRIORITY=0)" in line(live_realtime_priority=0)
+    if realtime_permitted(10) is None:
+        assert line().endswith("real-time, SCHED_FIFO at priority 10")  # the default
+    monkeypatch.setattr(os, "sched_setscheduler", lambda *a: (_ for _ in ()).throw(PermissionError()))
+    assert "normal policy: SCHED_FIFO at priority 10 is not permitted: the server needs CAP_SYS_NICE" in line()
+    with pytest.raises(ValidationError, match="live_realtime_priority"):
+        settings_for(tmp_path, live_realtime_priority=100)

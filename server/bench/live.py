@@ -160,11 +160,12 @@ def free_port() -> int:
 
 
 def _serve(n_participants: int, *, task: str, max_sessions: int, same_origin_viewer: bool = False,
-           isolation: str = "process", per_process: int = 1) -> Served:
+           isolation: str = "process", per_process: int = 1, realtime_priority: int | None = None) -> Served:
     """A migrated temporary database, a study with ``n_participants`` past their consent, and the
     app on a free port (with ``same_origin_viewer``, the viewer is served from the pages' origin;
     ``isolation`` is the live sessions', ``ray`` on the cluster this process joined; ``per_process``
-    the sessions one process hosts)."""
+    the sessions one process hosts; ``realtime_priority`` the sessions' ``live_realtime_priority``,
+    None for the setting's)."""
     import uvicorn
 
     from server.api.app import WS_PER_MESSAGE_DEFLATE, create_app
@@ -177,8 +178,9 @@ def _serve(n_participants: int, *, task: str, max_sessions: int, same_origin_vie
     upgrade(url)
     port = free_port()
     base_url = f"http://127.0.0.1:{port}"
+    chosen = {} if realtime_priority is None else {"live_realtime_priority": realtime_priority}
     settings = Settings(database_url=url, data_dir=Path(tmp.name), port=port,
-                        viewer_base_url=base_url if same_origin_viewer else None)
+                        viewer_base_url=base_url if same_origin_viewer else None, **chosen)
     app = create_app(settings)
     app.state.max_live_sessions = max_sessions  # read when the app's lifespan starts
     app.state.live_isolation = isolation
@@ -457,7 +459,8 @@ def machine_physics_p50_us(task: str = "pick_place") -> float:
 
 
 def concurrency(n_sessions: int, *, seconds: float = 20.0, warmup_s: float = 4.0, task: str = "pick_place",
-                isolation: str = "process", per_process: int = 1) -> dict[str, Any]:
+                isolation: str = "process", per_process: int = 1,
+                realtime_priority: int | None = None) -> dict[str, Any]:
     """Run ``n_sessions`` participants at once through the whole stack; per-session timing.
 
     A session *holds 100 Hz* when its real-time factor is within 1.00 ± 0.01 and fewer than 0.1%
@@ -465,11 +468,13 @@ def concurrency(n_sessions: int, *, seconds: float = 20.0, warmup_s: float = 4.0
     the sessions share processes (:class:`~server.live.worker.HostPool`); a session's CPU is then
     its process's shared out by ticks. ``machine_physics_p50_us`` is this machine's speed at the
     start: the task's physics substeps of a tick run flat out in this process (as ``teleop-study
-    bench`` times them), before any session starts.
+    bench`` times them), before any session starts. ``realtime_priority`` is the sessions'
+    ``live_realtime_priority`` (None: the setting's); ``realtime_sessions`` counts those whose
+    simulation thread got ``SCHED_FIFO``.
     """
     machine_physics_us = machine_physics_p50_us(task)
     served = _serve(n_sessions, task=task, max_sessions=max(n_sessions, 1), isolation=isolation,
-                    per_process=per_process)
+                    per_process=per_process, realtime_priority=realtime_priority)
     try:
         clients = _run_clients(served, served.tokens, seconds=warmup_s + seconds + 1.5, mode="load")
         deadline = time.monotonic() + 120  # the viewers first, then the inputs: slow on a loaded machine
@@ -534,6 +539,8 @@ def concurrency(n_sessions: int, *, seconds: float = 20.0, warmup_s: float = 4.0
             "machine_physics_p50_us": machine_physics_us,
             "server_process_cpu_cores": round(server_cpu_cores, 3),
             "sessions_per_process": per_process,
+            "realtime_priority": served.app.state.web.settings.live_realtime_priority,
+            "realtime_sessions": sum(bool(s.counters().get("realtime")) for s in served.app.state.live.sessions().values()),
             "processes": len(process_cores),
             "process_cpu_cores": _spread(list(process_cores.values())),
             "session_process_cpu_cores": _spread(list(session_cores.values())),
@@ -559,7 +566,7 @@ def concurrency(n_sessions: int, *, seconds: float = 20.0, warmup_s: float = 4.0
 
 
 def latency(*, probes: int = 100, load_sessions: int = 0, task: str = "pick_place",
-            isolation: str = "process") -> dict[str, Any]:
+            isolation: str = "process", realtime_priority: int | None = None) -> dict[str, Any]:
     """Input-message → pose-update latency, at the server and at the client, on loopback.
 
     Args:
@@ -567,8 +574,10 @@ def latency(*, probes: int = 100, load_sessions: int = 0, task: str = "pick_plac
         load_sessions: Other participants driving their own sessions at the same time.
         task: The scene.
         isolation: The live sessions' (``ray``: on the cluster this process joined).
+        realtime_priority: The sessions' ``live_realtime_priority`` (None: the setting's).
     """
-    served = _serve(1 + load_sessions, task=task, max_sessions=1 + load_sessions, isolation=isolation)
+    served = _serve(1 + load_sessions, task=task, max_sessions=1 + load_sessions, isolation=isolation,
+                    realtime_priority=realtime_priority)
     try:
         load = None
         if load_sessions:
@@ -585,6 +594,7 @@ def latency(*, probes: int = 100, load_sessions: int = 0, task: str = "pick_plac
             "task": task,
             "probes": probes,
             "load_sessions": load_sessions,
+            "realtime_priority": served.app.state.web.settings.live_realtime_priority,
             "load_average": load_average(),
             "server_input_to_pose_push": percentiles(server_side),
             "client_send_to_frame_received": percentiles(clients.get("latencies_s", [])),

@@ -47,6 +47,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--per-process", type=int, nargs="+", default=None, metavar="K",
                    help="sessions one simulation process hosts (TELEOP_LIVE_SESSIONS_PER_PROCESS; default the "
                    "setting's); several values run each session count with each, in turn, for comparison")
+    add_realtime_option(p)
     add_cluster_bench_options(p)
     p.add_argument("--probes", type=int, default=40,
                    help="with --ray: input -> pose probes per session count, under the others' load (default 40)")
@@ -65,6 +66,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--probes", type=int, default=100, help="moves to time (default 100)")
     p.add_argument("--load-sessions", type=int, default=0, help="other participants driving at the same time")
     p.add_argument("--task", default="pick_place", help="registered task name (default pick_place)")
+    add_realtime_option(p)
     p.set_defaults(func=cmd_latency)
 
     p = subparsers.add_parser(
@@ -86,6 +88,23 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--warmup", type=float, default=3.0, help="warm-up before measuring in s (default 3)")
     p.add_argument("--task", default="pick_place", help="registered task name (default pick_place)")
     p.set_defaults(func=cmd_browser)
+
+
+def add_realtime_option(p: argparse.ArgumentParser) -> None:
+    """``--realtime-priority`` of ``bench-sessions`` and ``bench-latency``."""
+    p.add_argument("--realtime-priority", type=int, nargs="+", default=None, metavar="P",
+                   help="SCHED_FIFO priority of the sessions' simulation threads, 0 for the normal policy "
+                   "(TELEOP_LIVE_REALTIME_PRIORITY; default the setting's); several values run each in turn")
+
+
+def _priorities(args: argparse.Namespace) -> list[int]:
+    from server.core.config import Settings
+
+    priorities = args.realtime_priority or [Settings().live_realtime_priority]
+    bad = [p for p in priorities if not 0 <= p <= 99]
+    if bad:
+        raise SystemExit(f"--realtime-priority must be 0-99, got {bad[0]}")
+    return priorities
 
 
 def add_cluster_bench_options(p: argparse.ArgumentParser) -> None:
@@ -131,19 +150,24 @@ def cmd_sessions(args: argparse.Namespace) -> int:
     from server.core.config import Settings
 
     per_process = args.per_process or [Settings().live_sessions_per_process]
+    priorities = _priorities(args)
     for n in args.sessions:
         for k in per_process:
-            result = concurrency(n, seconds=args.seconds, warmup_s=args.warmup, task=args.task, per_process=k)
-            if not args.per_session:
-                result.pop("per_session")
-            print(json.dumps(result, indent=2), flush=True)
+            for priority in priorities:
+                result = concurrency(n, seconds=args.seconds, warmup_s=args.warmup, task=args.task, per_process=k,
+                                     realtime_priority=priority)
+                if not args.per_session:
+                    result.pop("per_session")
+                print(json.dumps(result, indent=2), flush=True)
     return 0
 
 
 def cmd_latency(args: argparse.Namespace) -> int:
     from server.bench.live import latency
 
-    print(json.dumps(latency(probes=args.probes, load_sessions=args.load_sessions, task=args.task), indent=2))
+    for priority in _priorities(args):
+        print(json.dumps(latency(probes=args.probes, load_sessions=args.load_sessions, task=args.task,
+                                 realtime_priority=priority), indent=2), flush=True)
     return 0
 
 

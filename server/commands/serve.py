@@ -185,6 +185,18 @@ def cmd_serve(args: argparse.Namespace) -> int:
     return 0
 
 
+def realtime_line(priority: int) -> str:
+    """How this machine will schedule the live sessions' simulation threads, for the start-up lines."""
+    from server.live.ticker import realtime_permitted
+
+    if priority <= 0:
+        return "the normal policy (TELEOP_LIVE_REALTIME_PRIORITY=0)"
+    reason = realtime_permitted(priority)
+    if reason is None:
+        return f"real-time, SCHED_FIFO at priority {priority}"
+    return f"the normal policy: {reason}; TELEOP_LIVE_REALTIME_PRIORITY=0 asks for it outright"
+
+
 def startup_lines(settings: Settings, prepared: Prepared) -> list[str]:
     """What ``serve`` prints at start: addresses, database, mode, and what to do next."""
     from server.storage import normalize_url
@@ -203,6 +215,8 @@ def startup_lines(settings: Settings, prepared: Prepared) -> list[str]:
     if settings.ray_address:
         lines.append(f"  live sessions: Ray actors on the cluster at {settings.ray_address} "
                      f"(namespace {settings.ray_namespace})")
+    else:
+        lines.append(f"  live sessions' simulation threads: {realtime_line(settings.live_realtime_priority)}")
     if prepared.interrupted:
         lines.append(f"  trial attempts an earlier stop left running, now interrupted: {prepared.interrupted}")
     if prepared.demo_study:

@@ -57,6 +57,12 @@ class Settings(BaseSettings):
         live_sessions_per_process: How many live sessions one simulation process hosts, ticked
             back to back on one thread (cheaper per tick than a process each; a process that dies
             takes its sessions with it). 1: a process per session.
+        live_realtime_priority: The ``SCHED_FIFO`` priority (1-99) of the live sessions'
+            simulation threads, so that a tick runs as soon as it is due rather than after the
+            web server's and the viewers' threads (16 sessions hold 100 Hz on a 2-core machine far
+            more often with it: ``server/live/ticker.py``); 0 runs them at the normal policy. It
+            needs ``CAP_SYS_NICE``; without it the sessions run at the normal policy and ``serve``
+            says so.
         max_request_bytes: Largest request body any route accepts, in [bytes]; larger ones get 413
             before they are read (a protocol upload is a few kB).
         secure_cookies: Whether login cookies carry the Secure flag (sent over https only); None
@@ -89,6 +95,7 @@ class Settings(BaseSettings):
     sqlite_busy_timeout_ms: int = Field(default=10_000, ge=0)
     max_live_sessions: int = Field(default=8, ge=1, le=256)
     live_sessions_per_process: int = Field(default=1, ge=1, le=64)
+    live_realtime_priority: int = Field(default=10, ge=0, le=99)
     max_request_bytes: int = Field(default=2 * 1024 * 1024, ge=1024)
     forwarded_allow_ips: str = ""
     secure_cookies: bool | None = None

@@ -85,6 +85,8 @@ class LiveSession:
         flush_every_s: Trial time between tick chunks, in [s].
         ticker: The :class:`~server.live.ticker.SessionTicker` that ticks this session along with
             others (a process hosting several sessions shares one); None: a thread of its own.
+        realtime_priority: ``SCHED_FIFO`` priority of its own ticker's thread (1-99), or 0 for the
+            normal policy (a shared ticker has its own; see :mod:`server.live.ticker`).
     """
 
     def __init__(
@@ -104,6 +106,7 @@ class LiveSession:
         on_ticks: Callable[[TickChunk], None] | None = None,
         flush_every_s: float = 1.0,
         ticker: SessionTicker | None = None,
+        realtime_priority: int = 0,
     ) -> None:
         self.session_id = session_id
         self.rate_hz = float(rate_hz)
@@ -132,6 +135,7 @@ class LiveSession:
         self._connections = 0
         self._ticker = ticker
         self._own_ticker = ticker is None
+        self.realtime_priority = int(realtime_priority)
         self._ticking = False
         self._snapshot: SessionSnapshot = IDLE
         self._tick_in_session = 0
@@ -153,7 +157,8 @@ class LiveSession:
             return
         if self._ticker is None:
             self._ticker = SessionTicker(self.tick_s, max_catch_up=self.max_catch_up,
-                                         name=f"live-{self.session_id[:8]}")
+                                         name=f"live-{self.session_id[:8]}",
+                                         realtime_priority=self.realtime_priority)
         self.timing.reset(time.perf_counter())
         self._ticking = True
         self._ticker.add(self)
@@ -442,7 +447,8 @@ class LiveSession:
 
         Keys: ``ticks``, ``missed``, ``skipped``, ``wall_s`` (ticking time, idle spells excluded),
         ``real_time_factor``, ``stream_frames``, ``stream_total_s``, ``viewer_clients``,
-        ``watchdog_trips``, ``messages``, ``latencies_s`` (see :attr:`latencies`), ``last_error``.
+        ``watchdog_trips``, ``messages``, ``latencies_s`` (see :attr:`latencies`), ``last_error``,
+        ``realtime`` (whether its ticker's thread runs under ``SCHED_FIFO``).
         """
         now = time.perf_counter()
         timing, stream = self.timing, self.stream_stats()
@@ -459,6 +465,7 @@ class LiveSession:
             "messages": self.input.messages,
             "latencies_s": list(self._latency.latencies),
             "last_error": self.last_error,
+            "realtime": bool(self._ticker is not None and self._ticker.realtime),
         }
 
     def thread_cpu_s(self) -> dict[str, float]:

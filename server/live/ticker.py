@@ -24,12 +24,26 @@ whose expansion and pickling run on the process's delivery thread and hold the i
 for about a millisecond. Sessions whose trials started together would all do it in the same round
 and stall the ticker for the length of several; a ticker lets one session a round hand on a chunk
 (:meth:`SessionTicker.take_flush`), so they follow one another a period apart.
+
+**Real-time scheduling.** A ticker's thread asks the kernel for the real-time policy
+``SCHED_FIFO`` at ``realtime_priority`` (the setting ``live_realtime_priority``, default 10; 0
+leaves it at the normal policy), as robot control loops do: a tick that wakes then runs at once,
+ahead of every normal thread (the web server, the viewers' event loops, the browsers of a
+benchmark), instead of waiting its turn for a core; only other real-time threads (the other
+sessions' tickers) come first. The process needs ``CAP_SYS_NICE`` (root, or a container or service
+granted it); without it the ticker says why (:attr:`SessionTicker.realtime_error`) and runs at the
+normal policy. The kernel keeps 5 % of every second for normal threads whatever the real-time
+ones want (``sched_rt_runtime_us``). With 16 sessions on the 2-core machine, five pairs of
+``bench-sessions`` runs alternately: 16 of 16 sessions held 100 Hz in 4 of 5 runs with it (0-6
+missed ticks of 32 000) and in 1 of 5 without (11-165), at the same CPU a tick
+(``benchmarks/README.md``, "Real-time simulation threads").
 """
 
 from __future__ import annotations
 
 import threading
 import time
+import os
 from typing import TYPE_CHECKING
 
 from server.control.pacing import TickScheduler
@@ -41,6 +55,33 @@ if TYPE_CHECKING:
 SHARED_NAME = "live-ticker"
 
 
+def enter_realtime(priority: int) -> str | None:
+    """Put the calling thread under ``SCHED_FIFO`` at ``priority`` (1-99); None when it now runs
+    so, else why not (0 asks for nothing and gives ``"off"``)."""
+    if priority <= 0:
+        return "off"
+    if not hasattr(os, "sched_setscheduler"):
+        return "this platform has no real-time scheduling (os.sched_setscheduler)"
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(int(priority)))
+    except PermissionError:
+        return (f"SCHED_FIFO at priority {priority} is not permitted: the server needs CAP_SYS_NICE "
+                "(root, or e.g. docker run --cap-add SYS_NICE, or systemd's AmbientCapabilities=CAP_SYS_NICE)")
+    except OSError as exc:
+        return f"SCHED_FIFO at priority {priority} failed: {exc}"
+    return None
+
+
+def realtime_permitted(priority: int) -> str | None:
+    """Whether a ticker of this process would get ``SCHED_FIFO`` at ``priority``: None if so, else
+    why not (tried on a throwaway thread, so the caller's own policy is left alone)."""
+    answer: list[str | None] = []
+    probe = threading.Thread(target=lambda: answer.append(enter_realtime(priority)), name="realtime-probe")
+    probe.start()
+    probe.join()
+    return answer[0]
+
+
 class SessionTicker:
     """One thread that ticks its sessions every ``tick_s``, back to back.
 
@@ -48,14 +89,22 @@ class SessionTicker:
         tick_s: Tick period in [s]; every session it ticks must have this period.
         max_catch_up: Periods behind the schedule from which the round skips ahead.
         name: The thread's name.
+        realtime_priority: ``SCHED_FIFO`` priority of the thread (1-99), or 0 for the normal
+            policy; see the module's docstring.
 
     The thread starts with the first :meth:`add` and runs until :meth:`stop`. With no session to
     tick it waits for :meth:`wake` (a session loaded, connected or stopped), then starts the
     schedule afresh.
     """
 
-    def __init__(self, tick_s: float, *, max_catch_up: int, name: str = SHARED_NAME) -> None:
+    def __init__(self, tick_s: float, *, max_catch_up: int, name: str = SHARED_NAME,
+                 realtime_priority: int = 0) -> None:
         self.tick_s = float(tick_s)
+        self.realtime_priority = int(realtime_priority)
+        #: Whether the thread runs under ``SCHED_FIFO`` (known once it has started).
+        self.realtime = False
+        #: Why it does not, when it was asked to (None otherwise).
+        self.realtime_error: str | None = None
         self.max_catch_up = int(max_catch_up)
         self.name = name
         self._sessions: tuple[LiveSession, ...] = ()
@@ -115,6 +164,9 @@ class SessionTicker:
             thread.join(timeout_s)
 
     def _run(self) -> None:
+        if self.realtime_priority > 0:
+            self.realtime_error = enter_realtime(self.realtime_priority)
+            self.realtime = self.realtime_error is None
         clock = time.perf_counter
         schedule = TickScheduler(self.tick_s, max_catch_up=self.max_catch_up, clock=clock)
         schedule.restart()

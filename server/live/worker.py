@@ -153,7 +153,8 @@ class _Host:
             ticker = self.tickers.get(rate_hz)
             if ticker is None:
                 ticker = self.tickers[rate_hz] = SessionTicker(
-                    1.0 / rate_hz, max_catch_up=int(options.get("max_catch_up", 5)))
+                    1.0 / rate_hz, max_catch_up=int(options.get("max_catch_up", 5)),
+                    realtime_priority=int(options.get("realtime_priority", 0)))
         session = LiveSession(
             session_id, on_trial_end=lambda result: outbox.send("trial_end", result), executor=self.results,
             confirm_delivery=True, on_ticks=(lambda chunk: outbox.send("ticks", chunk)) if stream_ticks else None,
@@ -468,7 +469,8 @@ class SessionProcess(RemoteHandle):
         hosts: The :class:`HostPool` whose processes the session may share with others; None: a
             process of its own, stopped with the session.
         **options: :class:`LiveSession` options (``rate_hz``, ``stream_every``, ``watchdog_s``,
-            ``interrupt_after_s``, ``stream``, ``max_catch_up``, ``observe``).
+            ``interrupt_after_s``, ``stream``, ``max_catch_up``, ``observe``, ``realtime_priority``:
+            a shared process's ticker takes its first session's).
     """
 
     def __init__(

@@ -67,7 +67,7 @@ async def web_lifespan(app: FastAPI, *, max_sessions: int | None = None) -> Asyn
         )
     per_process = int(getattr(app.state, "live_sessions_per_process", settings.live_sessions_per_process))
     manager = SessionManager(max_sessions=max_sessions, isolation=isolation, ray_session=ray_session,
-                             sessions_per_process=per_process)
+                             sessions_per_process=per_process, realtime_priority=settings.live_realtime_priority)
     manager.start()
     app.state.live = manager
     app.state.web = runtime = WebRuntime(settings, app.state.session_factory, manager)
