@@ -332,3 +332,33 @@ def test_the_relay_reads_a_browser_message_type_and_nothing_else():
     for junk in (b"\xc1 not msgpack", b"", msgspec.msgpack.encode([1, 2]), msgspec.msgpack.encode({"type": 3}),
                  msgspec.msgpack.encode({"kind": "ViewerCameraMessage"}), msgspec.msgpack.encode("ViewerCameraMessage")):
         assert client_message_type(junk) is None
+
+
+def _loop_policy(streamer: SceneStreamer) -> int:
+    """The scheduling policy of the streamer's viser event-loop thread."""
+    import concurrent.futures
+    import os
+
+    loop = streamer._server._websock_server._background_event_loop
+    answer: concurrent.futures.Future = concurrent.futures.Future()
+    reset_on_fork = getattr(os, "SCHED_RESET_ON_FORK", 0)
+    loop.call_soon_threadsafe(lambda: answer.set_result(os.sched_getscheduler(0) & ~reset_on_fork))
+    return answer.result(timeout=5)
+
+
+def test_the_viewer_loop_runs_real_time_when_asked(scene):
+    import os
+
+    from server.live.ticker import realtime_permitted
+
+    why_not = realtime_permitted(10)
+    if why_not is not None:
+        pytest.skip(why_not)
+    for priority, policy in ((10, os.SCHED_FIFO), (0, os.SCHED_OTHER)):
+        streamer = SceneStreamer(scene.model, scene.data, realtime_priority=priority)
+        streamer.start()
+        try:
+            assert _loop_policy(streamer) == policy
+            assert streamer.realtime_error is None
+        finally:
+            streamer.stop()

@@ -17,6 +17,10 @@ from server.live.trial import TickChunk, TrialSpec
 SPEC = TrialSpec(key="t1", task="pick_place", map="cartesian_ms", time_limit_s=30.0, seed=3)
 
 
+#: The flag a real-time ticker sets, so that a child it forks starts at the normal policy.
+RESET_ON_FORK = getattr(os, "SCHED_RESET_ON_FORK", 0)
+
+
 def wait_for(predicate, timeout_s: float = 10.0) -> None:
     deadline = time.monotonic() + timeout_s
     while not predicate():
@@ -43,7 +47,8 @@ class Slow:
 
     def _paced_tick(self, slot_start: float, clock) -> float:
         self.threads.add(threading.current_thread().name)
-        self.policies.add(os.sched_getscheduler(0))
+        self.policies.add(os.sched_getscheduler(0) & ~RESET_ON_FORK)
+        self.reset_on_fork = bool(os.sched_getscheduler(0) & RESET_ON_FORK)
         time.sleep(self.tick_cost_s)
         self.ticks += 1
         return clock()
@@ -216,7 +221,7 @@ def test_a_ticker_asked_for_real_time_ticks_under_sched_fifo():
         pytest.skip(why_not)
     ticker = SessionTicker(0.01, max_catch_up=5, realtime_priority=10)
     session = _tick_a_little(ticker)
-    assert session.policies == {os.SCHED_FIFO}
+    assert session.policies == {os.SCHED_FIFO} and session.reset_on_fork == bool(RESET_ON_FORK)
     assert ticker.realtime and ticker.realtime_error is None
     assert os.sched_getscheduler(0) == os.SCHED_OTHER  # the probe and the ticker left this thread alone
 

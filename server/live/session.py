@@ -85,8 +85,9 @@ class LiveSession:
         flush_every_s: Trial time between tick chunks, in [s].
         ticker: The :class:`~server.live.ticker.SessionTicker` that ticks this session along with
             others (a process hosting several sessions shares one); None: a thread of its own.
-        realtime_priority: ``SCHED_FIFO`` priority of its own ticker's thread (1-99), or 0 for the
-            normal policy (a shared ticker has its own; see :mod:`server.live.ticker`).
+        realtime_priority: ``SCHED_FIFO`` priority of its own ticker's thread and of its viewer's
+            event loop (1-99), or 0 for the normal policy (a shared ticker has its own; see
+            :mod:`server.live.ticker`).
     """
 
     def __init__(
@@ -199,7 +200,8 @@ class LiveSession:
             self._prepared = prepared
             if self.stream:
                 if self.streamer is None:
-                    self.streamer = SceneStreamer(prepared.scene.model, prepared.scene.data)
+                    self.streamer = SceneStreamer(prepared.scene.model, prepared.scene.data,
+                                                  realtime_priority=self.realtime_priority)
                     self.viewer_port = self.streamer.start()
                 else:
                     self.streamer.rebind(prepared.scene.model, prepared.scene.data)

@@ -187,6 +187,9 @@ class SceneStreamer:
         camera: Initial viewpoint as (position, look_at) in [m]; defaults to
             :func:`behind_base_camera`.
         host: Interface to bind; loopback by default and by design.
+        realtime_priority: ``SCHED_FIFO`` priority for viser's event-loop thread, which sends the
+            frames (0: the normal policy), as the session's ticker gets (:mod:`server.live.ticker`):
+            a viewer's frames then leave as they are made, not when the normal threads let them.
     """
 
     def __init__(
@@ -196,6 +199,7 @@ class SceneStreamer:
         *,
         camera: tuple[np.ndarray, np.ndarray] | None = None,
         host: str = "127.0.0.1",
+        realtime_priority: int = 0,
     ) -> None:
         self.model = model
         self.data = data
@@ -212,6 +216,10 @@ class SceneStreamer:
         self._last_frame: tuple[np.ndarray, np.ndarray] | None = None
         self._unwindowed = False
         self.port: int | None = None
+        self.realtime_priority = int(realtime_priority)
+        #: Why viser's event loop does not run under ``SCHED_FIFO`` when asked to (None: it does,
+        #: or it was not asked); set from that loop's thread shortly after :meth:`start`.
+        self.realtime_error: str | None = None
 
     # ---------------------------------------------------------------------------------------------
 
@@ -228,6 +236,8 @@ class SceneStreamer:
         server.request_share_url = _no_share_url
         self._server = server
         self._unwindowed = _send_without_window(server)
+        if self.realtime_priority > 0:
+            self._enter_realtime(server)
         self.port = int(server.get_port())
         server.gui.configure_theme(show_logo=False, show_share_button=False, dark_mode=False)
         server.gui.main_panel.minimize()
@@ -235,6 +245,19 @@ class SceneStreamer:
         self._set_camera()
         self._add_geometry()
         return self.port
+
+    def _enter_realtime(self, server) -> None:
+        from server.live.ticker import enter_realtime
+
+        loop = getattr(getattr(server, "_websock_server", None), "_background_event_loop", None)
+        if loop is None:
+            self.realtime_error = "viser's event loop was not found"
+            return
+
+        def enter() -> None:
+            self.realtime_error = enter_realtime(self.realtime_priority)
+
+        loop.call_soon_threadsafe(enter)
 
     def _set_camera(self) -> None:
         position, look_at = self.camera

@@ -63,7 +63,9 @@ def enter_realtime(priority: int) -> str | None:
     if not hasattr(os, "sched_setscheduler"):
         return "this platform has no real-time scheduling (os.sched_setscheduler)"
     try:
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(int(priority)))
+        # A child forked from the thread would otherwise inherit the policy.
+        policy = os.SCHED_FIFO | getattr(os, "SCHED_RESET_ON_FORK", 0)
+        os.sched_setscheduler(0, policy, os.sched_param(int(priority)))
     except PermissionError:
         return (f"SCHED_FIFO at priority {priority} is not permitted: the server needs CAP_SYS_NICE "
                 "(root, or e.g. docker run --cap-add SYS_NICE, or systemd's AmbientCapabilities=CAP_SYS_NICE)")
