@@ -85,9 +85,9 @@ class LiveSession:
         flush_every_s: Trial time between tick chunks, in [s].
         ticker: The :class:`~server.live.ticker.SessionTicker` that ticks this session along with
             others (a process hosting several sessions shares one); None: a thread of its own.
-        realtime_priority: ``SCHED_FIFO`` priority of its own ticker's thread and of its viewer's
-            event loop (1-99), or 0 for the normal policy (a shared ticker has its own; see
-            :mod:`server.live.ticker`).
+        realtime_priority: ``SCHED_FIFO`` priority of its own ticker's thread (1-99; its viewer's
+            event loop gets one less), or 0 for the normal policy (a shared ticker has its own;
+            see :mod:`server.live.ticker`).
     """
 
     def __init__(
@@ -200,8 +200,10 @@ class LiveSession:
             self._prepared = prepared
             if self.stream:
                 if self.streamer is None:
+                    # The viewer's loop one priority below the ticker: a due tick comes first,
+                    # then the frames, then every normal thread.
                     self.streamer = SceneStreamer(prepared.scene.model, prepared.scene.data,
-                                                  realtime_priority=self.realtime_priority)
+                                                  realtime_priority=max(0, self.realtime_priority - 1))
                     self.viewer_port = self.streamer.start()
                 else:
                     self.streamer.rebind(prepared.scene.model, prepared.scene.data)
