@@ -28,22 +28,25 @@ and stall the ticker for the length of several; a ticker lets one session a roun
 **Real-time scheduling.** A ticker's thread asks the kernel for the real-time policy
 ``SCHED_FIFO`` at ``realtime_priority`` (the setting ``live_realtime_priority``, default 10; 0
 leaves it at the normal policy), as robot control loops do: a tick that wakes then runs at once,
-ahead of every normal thread (the web server, the viewers' event loops, the browsers of a
-benchmark), instead of waiting its turn for a core; only other real-time threads (the other
-sessions' tickers) come first. The process needs ``CAP_SYS_NICE`` (root, or a container or service
+ahead of every normal thread (the web server, the browsers of a benchmark), instead of waiting its
+turn for a core; only other real-time threads come first. A session's viewer loop (viser's
+event-loop thread, which sends the frames) runs one priority lower, so that frames still leave
+when every core is busy. The process needs ``CAP_SYS_NICE`` (root, or a container or service
 granted it); without it the ticker says why (:attr:`SessionTicker.realtime_error`) and runs at the
-normal policy. The kernel keeps 5 % of every second for normal threads whatever the real-time
-ones want (``sched_rt_runtime_us``). With 16 sessions on the 2-core machine, five pairs of
-``bench-sessions`` runs alternately: 16 of 16 sessions held 100 Hz in 4 of 5 runs with it (0-6
-missed ticks of 32 000) and in 1 of 5 without (11-165), at the same CPU a tick
-(``benchmarks/README.md``, "Real-time simulation threads").
+normal policy. A thread's children start at the normal policy (``SCHED_RESET_ON_FORK``), and the
+kernel keeps 5 % of every second for normal threads whatever the real-time ones want
+(``sched_rt_runtime_us``). With 16 sessions on the 2-core machine, twelve ``bench-sessions`` runs
+each beside one at the normal policy right after it: all 16 held 100 Hz in 6 of 12 with it
+and 2 of 12 without, and it missed fewer ticks in 11 of the 12 pairs (median 12 against 140 missed
+ticks of 32 000), at the same CPU a tick (``benchmarks/README.md``, "Real-time simulation
+threads").
 """
 
 from __future__ import annotations
 
+import os
 import threading
 import time
-import os
 from typing import TYPE_CHECKING
 
 from server.control.pacing import TickScheduler
