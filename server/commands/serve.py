@@ -194,7 +194,7 @@ def realtime_line(priority: int) -> str:
     reason = realtime_permitted(priority)
     if reason is None:
         return f"real-time, SCHED_FIFO at priority {priority}"
-    return f"the normal policy: {reason}; TELEOP_LIVE_REALTIME_PRIORITY=0 asks for it outright"
+    return f"the normal policy: {reason} (TELEOP_LIVE_REALTIME_PRIORITY=0 asks for the normal policy outright)"
 
 
 def startup_lines(settings: Settings, prepared: Prepared) -> list[str]:
