@@ -334,31 +334,52 @@ def test_the_relay_reads_a_browser_message_type_and_nothing_else():
         assert client_message_type(junk) is None
 
 
-def _loop_policy(streamer: SceneStreamer) -> int:
-    """The scheduling policy of the streamer's viser event-loop thread."""
+def _loop_policy(streamer: SceneStreamer) -> tuple[int, int]:
+    """The scheduling policy (without the reset-on-fork flag) and the real-time priority of the
+    streamer's viser event-loop thread."""
     import concurrent.futures
     import os
 
     loop = streamer._server._websock_server._background_event_loop
     answer: concurrent.futures.Future = concurrent.futures.Future()
     reset_on_fork = getattr(os, "SCHED_RESET_ON_FORK", 0)
-    loop.call_soon_threadsafe(lambda: answer.set_result(os.sched_getscheduler(0) & ~reset_on_fork))
+    loop.call_soon_threadsafe(lambda: answer.set_result(
+        (os.sched_getscheduler(0) & ~reset_on_fork, os.sched_getparam(0).sched_priority)))
     return answer.result(timeout=5)
 
 
-def test_the_viewer_loop_runs_real_time_when_asked(scene):
-    import os
-
+def _skip_without_realtime() -> None:
     from server.live.ticker import realtime_permitted
 
     why_not = realtime_permitted(10)
     if why_not is not None:
         pytest.skip(why_not)
-    for priority, policy in ((10, os.SCHED_FIFO), (0, os.SCHED_OTHER)):
+
+
+def test_the_viewer_loop_runs_real_time_when_asked(scene):
+    import os
+
+    _skip_without_realtime()
+    for priority, expected in ((10, (os.SCHED_FIFO, 10)), (0, (os.SCHED_OTHER, 0))):
         streamer = SceneStreamer(scene.model, scene.data, realtime_priority=priority)
         streamer.start()
         try:
-            assert _loop_policy(streamer) == policy
+            assert _loop_policy(streamer) == expected
             assert streamer.realtime_error is None
         finally:
             streamer.stop()
+
+
+def test_a_session_s_viewer_loop_runs_one_real_time_priority_below_its_ticker():
+    import os
+
+    from server.live.session import LiveSession
+    from server.live.trial import TrialSpec
+
+    _skip_without_realtime()
+    session = LiveSession("rt-viewer", stream=True, realtime_priority=10)
+    session.load(TrialSpec(key="t1", task="pick_place", map="cartesian_ms", time_limit_s=30.0, seed=3))
+    try:
+        assert _loop_policy(session.streamer) == (os.SCHED_FIFO, 9)
+    finally:
+        session.stop()

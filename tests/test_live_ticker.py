@@ -260,20 +260,3 @@ def test_a_session_s_own_ticker_takes_its_real_time_priority_and_its_counters_sa
         finally:
             session.stop()
 
-
-def test_a_session_s_viewer_loop_runs_one_real_time_priority_below_its_ticker():
-    why_not = realtime_permitted(10)
-    if why_not is not None:
-        pytest.skip(why_not)
-    session = LiveSession("rt-viewer", stream=True, realtime_priority=10)
-    session.load(SPEC)
-    try:
-        import concurrent.futures
-
-        loop = session.streamer._server._websock_server._background_event_loop
-        answer: concurrent.futures.Future = concurrent.futures.Future()
-        loop.call_soon_threadsafe(lambda: answer.set_result(
-            (os.sched_getscheduler(0) & ~RESET_ON_FORK, os.sched_getparam(0).sched_priority)))
-        assert answer.result(timeout=5) == (os.SCHED_FIFO, 9)
-    finally:
-        session.stop()

@@ -145,19 +145,19 @@ class _MovingInstances:
     """
 
     def __init__(self, batches: list[GeomBatch]) -> None:
-        self.geom_ids = np.concatenate([b.geom_ids for b in batches]) if batches else np.zeros(0, int)
+        geom_ids = np.concatenate([b.geom_ids for b in batches]) if batches else np.zeros(0, int)
+        offsets = np.concatenate([b.offsets for b in batches]) if batches else np.zeros(0)
+        local_wxyzs = np.concatenate([b.local_wxyzs for b in batches]) if batches else np.zeros((0, 4))
         self.body_ids = np.concatenate([b.body_ids for b in batches]) if batches else np.zeros(0, int)
-        self.offsets = np.concatenate([b.offsets for b in batches]) if batches else np.zeros(0)
-        self.local_wxyzs = np.concatenate([b.local_wxyzs for b in batches]) if batches else np.zeros((0, 4))
-        self.any_offset = bool(self.offsets.any())
+        self.any_offset = bool(offsets.any())
         bounds = np.cumsum([0] + [len(b) for b in batches])
         self.slices = [slice(int(a), int(b)) for a, b in zip(bounds[:-1], bounds[1:])]
         self._starts = bounds[:-1].astype(np.intp)
-        ids = self.geom_ids.astype(np.intp)[:, None]
+        ids = geom_ids.astype(np.intp)[:, None]
         self._xpos_index = ids * 3 + np.arange(3)  # (N, 3) into geom_xpos.ravel()
         self._z_axis_index = ids * 9 + np.array([2, 5, 8])  # the local z axis: column 2 of geom_xmat
-        self._offsets = self.offsets[:, None]
-        self._right = _right_product_matrices(self.local_wxyzs)
+        self._offsets = offsets[:, None]
+        self._right = _right_product_matrices(local_wxyzs)
 
     def poses(self, data: mujoco.MjData) -> tuple[np.ndarray, np.ndarray]:
         """(positions (N, 3), wxyzs (N, 4)) of every moving instance, float32, fresh arrays."""
